@@ -52,7 +52,7 @@ def main() -> None:
     root = Path(args.out)
     rows = []
     for name in args.only:
-        ov: dict = {"output": {"xdmf": False, "plots": False}}
+        ov: dict = {"output": {"xdmf": False, "plots": False, "render": False}}
         if args.quick:
             ov = merge(ov, quick_overrides(name))
         if name == "standing-after-rest":

@@ -63,8 +63,15 @@ def cmd_run(args: argparse.Namespace) -> int:
                 )
             return 2
         return int(
-            run_simulation(args.simulation, args.config, args.mesh, args.out, args.quick, comm)
+            run_simulation(args.simulation, args.config, args.mesh, args.out, args.quick, comm,
+                           resume=args.resume, max_steps=args.max_steps,
+                           max_wall_time=args.max_wall_time)
         )
+    if args.resume:
+        if comm.rank == 0:
+            print("spine-fenicsx run: --resume is available for the spine simulations (the "
+                  "isolated disc takes minutes: rerun it)", file=sys.stderr)
+        return 2
     overrides: dict = {}
     if args.mesh:
         overrides["mesh"] = {"level": args.mesh}
@@ -72,6 +79,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         overrides["output"] = {"directory": args.out}
     if args.quick:
         overrides["protocol"] = {"swelling_time": 1800.0, "hold_time": 300.0}
+    for key in ("max_steps", "max_wall_time"):
+        if getattr(args, key) is not None:
+            overrides.setdefault("time", {})[key] = getattr(args, key)
     try:
         cfg = load_config(args.config, overrides)
     except ConfigError as e:
@@ -166,6 +176,15 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="shortened protocol (30 min swelling, 5 min hold) for a smoke run",
     )
+    r.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the interrupted run in --out from its checkpoint (spine simulations)",
+    )
+    r.add_argument("--max-steps", type=int, default=None,
+                   help="stop after N steps, resumably (time.max_steps)")
+    r.add_argument("--max-wall-time", type=float, default=None,
+                   help="stop after this many seconds, resumably (time.max_wall_time)")
     r.set_defaults(func=cmd_run)
     v = sub.add_parser("verify", help="run the analytical benchmarks and write a report")
     v.add_argument("--out", default="results/verify", help="report folder")
@@ -178,6 +197,12 @@ def build_parser() -> argparse.ArgumentParser:
         "refine", help="mesh refinement study (spine-fenicsx refine --help)", add_help=False
     )
     sub.add_parser("sweep", help="parameter study (spine-fenicsx sweep --help)", add_help=False)
+    sub.add_parser(
+        "report",
+        help="gather the four spine runs into one table and one page of figures "
+        "(spine-fenicsx report --help)",
+        add_help=False,
+    )
     return p
 
 
@@ -186,6 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "mesh":
         return cmd_mesh(argv[1:])
+    if argv and argv[0] == "report":
+        return _delegate("spine_fenicsx.simulations.spine_report", "report_command", argv[1:])
     if argv and argv[0] in ("refine", "sweep"):
         ours, petsc = _split_petsc(argv[1:])
         _init_petsc(petsc)

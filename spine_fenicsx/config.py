@@ -239,6 +239,12 @@ class TimeConfig:
     newton_fast: int = param(4, ge=1, doc="grow dt when Newton takes at most this many its")
     newton_slow: int = param(8, ge=1, doc="shrink dt when Newton takes at least this many its")
     max_retries: int = param(12, ge=0, doc="consecutive cut-backs before giving up")
+    max_steps: int = param(
+        0, ge=0, doc="interrupt (resumably) after this many accepted steps in one invocation; 0: no limit"
+    )
+    max_wall_time: float = param(
+        0.0, unit="s", ge=0, doc="interrupt (resumably) after this wall time; 0: no limit"
+    )
 
     def validate(self, prefix: str) -> None:  # noqa: D102
         p = f"{prefix}." if prefix else ""

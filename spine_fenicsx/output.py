@@ -119,7 +119,7 @@ class RunFolder:
         if self.comm.rank == 0:
             (self.path / "config.toml").write_text(dumps_toml(to_dict(cfg)))
 
-    def write_provenance(self, **extra: Any) -> None:
+    def write_provenance(self, name: str = "provenance.json", **extra: Any) -> None:
         """Versions, code state, ranks and anything passed (mesh hash, PETSc options...)."""
         info = {
             "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
@@ -129,7 +129,7 @@ class RunFolder:
             "host": platform.node(),
         }
         info.update(extra)
-        self.write_json("provenance.json", info)
+        self.write_json(name, info)
 
     def write_json(self, name: str, data: Any) -> None:
         """Write a JSON file (rank 0)."""
@@ -151,18 +151,67 @@ def _jsonable(o: Any) -> Any:
     return str(o)
 
 
+def _value(text: str) -> Any:
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def _read_rows(path: Path, columns: list[str], last_step: int) -> tuple[list[dict[str, Any]], str]:
+    """Rows of an existing history with step <= last_step, or an error message."""
+    if not path.is_file():
+        return [], f"cannot resume: {path} does not exist"
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        if reader.fieldnames != columns:
+            return [], (f"cannot resume: the columns of {path} differ from this run's "
+                        f"({len(reader.fieldnames or [])} vs {len(columns)} columns)")
+        rows = [{k: _value(v) for k, v in r.items()} for r in reader]
+    for r in rows:
+        r["step"] = int(r["step"])
+    return [r for r in rows if r["step"] <= last_step], ""
+
+
 class CSVHistory:
     """A CSV time history written by rank 0 and flushed after every row."""
 
-    def __init__(self, path: str | Path, columns: Sequence[str], comm: MPI.Comm) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        columns: Sequence[str],
+        comm: MPI.Comm,
+        resume_step: int | None = None,
+    ) -> None:
+        """Open the history (rank 0 writes).
+
+        Args:
+        path: the CSV file.
+        columns: column names.
+        comm: MPI communicator (rank 0 writes).
+        resume_step: continue an existing file: keep its rows with ``step <= resume_step`` (the
+            rows a checkpoint covers; later rows of an interrupted step are dropped) and append.
+        """
         self.comm = comm
         self.columns = list(columns)
         self.rows: list[dict[str, Any]] = []
         self._fh = None
+        if resume_step is not None:
+            rows = None
+            if comm.rank == 0:
+                rows, err = _read_rows(Path(path), self.columns, resume_step)
+                if err:
+                    rows = err  # type: ignore[assignment]
+            rows = comm.bcast(rows, root=0)
+            if isinstance(rows, str):
+                raise ValueError(rows)
+            self.rows = rows
         if comm.rank == 0:
             self._fh = open(path, "w", newline="")  # noqa: SIM115
             self._writer = csv.DictWriter(self._fh, fieldnames=self.columns)
             self._writer.writeheader()
+            for row in self.rows:
+                self._writer.writerow({k: row.get(k, "") for k in self.columns})
             self._fh.flush()
 
     def append(self, row: dict[str, Any]) -> None:
@@ -206,15 +255,20 @@ class FieldWriter:
         )
         self.Q1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1))
         self.D0 = dolfinx.fem.functionspace(mesh, ("DG", 0))
-        self._exprs: list[tuple[dolfinx.fem.Function, Any]] = []
+        self._fields: dict[str, tuple[dolfinx.fem.Function, list[tuple[Any, Any]]]] = {}
         self.u1 = dolfinx.fem.Function(self.V1, name="u")
         self.p1 = dolfinx.fem.Function(self.Q1, name="p")
 
     def add_cell_field(self, name: str, expr: Any, cells: np.ndarray | None = None) -> None:
-        """A UFL expression written as a cell-wise (DG0, cell midpoint) field."""
-        f = dolfinx.fem.Function(self.D0, name=name)
+        """A UFL expression written as a cell-wise (DG0, cell midpoint) field.
+
+        Calling again with the same ``name`` adds another part (e.g. the same quantity with the
+        law of another region on that region's cells); cells outside every part are 0.
+        """
+        if name not in self._fields:
+            self._fields[name] = (dolfinx.fem.Function(self.D0, name=name), [])
         pts = self.D0.element.interpolation_points
-        self._exprs.append((f, (dolfinx.fem.Expression(expr, pts), cells)))
+        self._fields[name][1].append((dolfinx.fem.Expression(expr, pts), cells))
 
     def write(self, t: float, u: dolfinx.fem.Function, p: dolfinx.fem.Function) -> None:
         """Interpolate and write every field at time ``t`` (collective), then flush."""
@@ -222,12 +276,13 @@ class FieldWriter:
         self.p1.interpolate(p)
         self.xdmf.write_function(self.u1, t)
         self.xdmf.write_function(self.p1, t)
-        for f, (expr, cells) in self._exprs:
-            if cells is None:
-                f.interpolate(expr)
-            else:
-                f.x.array[:] = 0.0
-                f.interpolate(expr, cells0=cells)
+        for f, parts in self._fields.values():
+            f.x.array[:] = 0.0
+            for expr, cells in parts:
+                if cells is None:
+                    f.interpolate(expr)
+                else:
+                    f.interpolate(expr, cells0=cells)
             self.xdmf.write_function(f, t)
         self.xdmf.flush()
 

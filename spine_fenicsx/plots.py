@@ -51,6 +51,32 @@ def render_pressure(model: Any, expr: Any, disc: Any, path: Path) -> Path | None
 
     Needs pyvista (the ``render`` extra); without it, says so and returns None.
     """
+    from spine_fenicsx import disc_mesh as dm
+
+    ct = disc.cell_tags
+    bone = np.concatenate([ct.find(dm.PLATE_INF), ct.find(dm.PLATE_SUP)])
+    return render_cut(
+        model, [(expr, ct.find(dm.NP))], bone, path,
+        "Isolated disc, mid-sagittal cut (anterior to the right)",
+    )
+
+
+def render_cut(
+    model: Any,
+    parts: Sequence[tuple[Any, np.ndarray]],
+    grey_cells: np.ndarray,
+    path: Path,
+    title: str,
+    label: str = "total pressure (MPa)",
+    clim: tuple[float, float] | None = None,
+) -> Path | None:
+    """Off-screen render of the deformed mesh cut at x = 0 (mid-sagittal), seen from +x.
+
+    Cells of ``parts`` (UFL expression, local cells) are coloured by the expression's cell
+    midpoint value; every other cell is light grey (``grey_cells`` is only used for the bone
+    flag). Collective; rank 0 writes ``path``. Needs pyvista (the ``render`` extra); without it,
+    says so and returns None.
+    """
     import dolfinx
     import dolfinx.plot
 
@@ -64,11 +90,9 @@ def render_pressure(model: Any, expr: Any, disc: Any, path: Path) -> Path | None
     mesh = model.mesh
     D0 = dolfinx.fem.functionspace(mesh, ("DG", 0))
     f = dolfinx.fem.Function(D0)
-    from spine_fenicsx import disc_mesh as dm
-
-    cells = disc.cell_tags.find(dm.NP)
-    f.x.array[:] = np.nan  # outside the nucleus: not drawn in colour
-    f.interpolate(dolfinx.fem.Expression(expr, D0.element.interpolation_points), cells0=cells)
+    f.x.array[:] = np.nan  # outside the coloured parts: drawn grey
+    for expr, cells in parts:
+        f.interpolate(dolfinx.fem.Expression(expr, D0.element.interpolation_points), cells0=cells)
     V1 = dolfinx.fem.functionspace(mesh, ("Lagrange", 1, (3,)))
     u1 = dolfinx.fem.Function(V1)
     u1.interpolate(model.w.sub(0).collapse())
@@ -77,38 +101,25 @@ def render_pressure(model: Any, expr: Any, disc: Any, path: Path) -> Path | None
     topo, types, geom = dolfinx.plot.vtk_mesh(mesh, tdim, np.arange(n_local, dtype=np.int32))
     nv = geom.shape[0]
     disp = u1.x.array.reshape(-1, 3)[:nv]
-    data = (
-        topo,
-        types,
-        geom + disp,
-        f.x.array[:n_local].copy(),
-        np.isin(np.arange(n_local), disc.cell_tags.find(dm.PLATE_INF))
-        | np.isin(np.arange(n_local), disc.cell_tags.find(dm.PLATE_SUP)),
-    )
+    data = (topo, types, geom + disp, f.x.array[:n_local].copy(),
+            np.isin(np.arange(n_local), grey_cells))
     gathered = comm.gather(data, root=0)
     if comm.rank != 0:
         return None
     blocks = []
     for tp, ty, g, val, bone in gathered:
         grid = pv.UnstructuredGrid(tp, ty, g)
-        grid.cell_data["total pressure (MPa)"] = val
+        grid.cell_data[label] = val
         grid.cell_data["bone"] = bone.astype(float)
         blocks.append(grid)
     grid = blocks[0].merge(blocks[1:]) if len(blocks) > 1 else blocks[0]
     cut = grid.clip(normal="x", origin=(0, 0, 0), crinkle=True)
-    pl = pv.Plotter(off_screen=True, window_size=(900, 600))
-    pl.add_mesh(
-        cut,
-        scalars="total pressure (MPa)",
-        cmap="viridis",
-        show_edges=True,
-        edge_color="grey",
-        line_width=0.3,
-        nan_color="lightgrey",
-    )
+    pl = pv.Plotter(off_screen=True, window_size=(900, 700))
+    pl.add_mesh(cut, scalars=label, cmap="viridis", show_edges=True, edge_color="grey",
+                line_width=0.3, nan_color="lightgrey", clim=clim)
     # Camera on +x looking at the cut face x = 0: anterior (+y) appears on the right.
     pl.view_vector((1, 0, 0), viewup=(0, 0, 1))
-    pl.add_text("Isolated disc, mid-sagittal cut (anterior to the right)", font_size=10)
+    pl.add_text(title, font_size=10)
     pl.screenshot(str(path))
     pl.close()
     return path

@@ -52,6 +52,8 @@ class StepInfo:
     retries: int
     wall_time: float
     phase: str = ""
+    #: The step size the stepper will try next (what a checkpoint must store to resume exactly).
+    next_dt: float = math.nan
 
 
 @dataclass
@@ -63,6 +65,8 @@ class RunResult:
     steps: list[StepInfo] = field(default_factory=list)
     rejected: int = 0
     message: str = ""
+    #: Stopped on purpose (``time.max_steps`` or ``time.max_wall_time``): the run can be resumed.
+    interrupted: bool = False
 
     @property
     def newton_iterations(self) -> int:
@@ -107,6 +111,15 @@ class AdaptiveStepper:
         self.dt = cfg.dt_initial
         self.index = 0
 
+    def _interrupt(self, steps: int, wall: float) -> str:
+        """Why to stop now on purpose (``max_steps``/``max_wall_time``), or ''."""
+        cfg = self.cfg
+        if cfg.max_steps and steps >= cfg.max_steps:
+            return f"time.max_steps = {cfg.max_steps} steps done in this invocation"
+        if cfg.max_wall_time and wall >= cfg.max_wall_time:
+            return f"time.max_wall_time = {cfg.max_wall_time:g} s reached ({wall:.0f} s)"
+        return ""
+
     def run(
         self,
         t_start: float,
@@ -121,6 +134,7 @@ class AdaptiveStepper:
         t = t_start
         result = RunResult(completed=False, t_end=t_start)
         retries = 0
+        wall0 = time.perf_counter()
         while t < t_end - eps:
             next_mark = next(m for m in marks if m > t + eps)
             dt = min(self.dt, self.dt_max_of(t), next_mark - t)
@@ -149,12 +163,19 @@ class AdaptiveStepper:
                 result.t_end = t_new
                 t = t_new
                 retries = 0
-                if self.on_step is not None:
-                    self.on_step(info)
                 if rec.iterations <= cfg.newton_fast:
                     self.dt = min(dt * cfg.grow, cfg.dt_max) if dt >= self.dt * 0.999 else self.dt
                 elif rec.iterations >= cfg.newton_slow:
                     self.dt = max(dt * cfg.cut, cfg.dt_min)
+                info.next_dt = self.dt
+                if self.on_step is not None:
+                    self.on_step(info)
+                why_stop = self._interrupt(len(result.steps), time.perf_counter() - wall0)
+                if why_stop and t < t_end - eps:
+                    result.interrupted = True
+                    result.message = f"interrupted at t = {t:.6g} s: {why_stop}"
+                    self.log(result.message)
+                    return result
                 continue
             # Rejected: restore the last converged state, cut dt and retry.
             why = rec.message if check is None else check.message

@@ -19,3 +19,52 @@ def collective_cleanup():
     yield
     gc.collect()
     MPI.COMM_WORLD.Barrier()
+
+
+# -- R9: regression gold values ----------------------------------------------------------------
+#: Gold files: small-mesh end values of the whole drivers, written by the code at a reviewed
+#: commit (``SPINE_UPDATE_GOLD=1 pytest ...`` rewrites them; review the diff before committing).
+GOLD_DIR = __import__("pathlib").Path(__file__).parent / "gold"
+#: VERIFICATION.md R9: relative 1e-6, Newton iteration counts within 10 %.
+GOLD_RTOL = 1e-6
+GOLD_ITS = 0.10
+
+
+@pytest.fixture
+def gold():
+    """``gold(name, values, iterations, mesh_hash)``: compare with (or rewrite) tests/gold/name.json."""
+    import json
+    import math
+    import os
+
+    from mpi4py import MPI
+
+    def check(name: str, values: dict, iterations: int, mesh_hash: str) -> None:
+        path = GOLD_DIR / f"{name}.json"
+        if os.environ.get("SPINE_UPDATE_GOLD"):
+            if MPI.COMM_WORLD.rank == 0:
+                GOLD_DIR.mkdir(exist_ok=True)
+                data = {"mesh_hash": mesh_hash, "newton_iterations": iterations,
+                        "values": {k: float(v) for k, v in sorted(values.items())}}
+                path.write_text(json.dumps(data, indent=1) + "\n")
+            return
+        ref = json.loads(path.read_text())
+        assert mesh_hash == ref["mesh_hash"], (
+            f"{name}: the mesh differs from the gold run's (hash {mesh_hash} vs "
+            f"{ref['mesh_hash']}): a different gmsh version or geometry; values not comparable"
+        )
+        assert set(values) == set(ref["values"]), f"{name}: quantities differ from the gold file"
+        bad = []
+        for k, v_ref in ref["values"].items():
+            v = float(values[k])
+            # 1e-12 absolute floor for quantities that are zero in the gold run (e.g. an open
+            # facet joint's contact force).
+            if not math.isclose(v, v_ref, rel_tol=GOLD_RTOL, abs_tol=1e-12):
+                bad.append(f"{k}: {v!r} vs gold {v_ref!r} (rel {abs(v - v_ref) / abs(v_ref or 1):.2e})")
+        assert not bad, f"{name}: {len(bad)} values off gold by > {GOLD_RTOL}:\n" + "\n".join(bad)
+        its = ref["newton_iterations"]
+        assert abs(iterations - its) <= GOLD_ITS * its, (
+            f"{name}: {iterations} Newton iterations vs gold {its} (allowed +-{GOLD_ITS:.0%})"
+        )
+
+    return check

@@ -199,3 +199,59 @@ def test_cli_verify_writes_a_report(tmp_path):
     text = (tmp_path / "report.md").read_text() if MPI.COMM_WORLD.rank == 0 else ""
     if MPI.COMM_WORLD.rank == 0:
         assert "B5 Donnan" in text and "B7 strain-dependent" in text and "**no**" not in text
+
+
+class _Counter:
+    """A stand-in Steppable: Newton counts depend on t and dt only (exercises the dt logic)."""
+
+    def __init__(self) -> None:
+        self.t = self.dt = 0.0
+
+    def set_time(self, t, dt):
+        self.t, self.dt = t, dt
+
+    def solve_step(self):
+        from spine_fenicsx.solver import SolveRecord
+
+        its = 3 if self.dt < 0.3 else 9  # slow above dt = 0.3: the stepper shrinks dt again
+        return SolveRecord(True, 2, "CONVERGED_FNORM_RELATIVE", its, [1.0, 1e-12])
+
+    def check_state(self):
+        from spine_fenicsx.poro import StepCheck
+
+        return StepCheck(True, 1.0)
+
+    def commit(self):
+        pass
+
+    def restore(self):
+        pass
+
+
+def test_interrupt_and_resume_reproduce_the_straight_step_sequence():
+    """time.max_steps stops on purpose; index and next_dt are what a resume needs."""
+    cfg = TimeConfig(dt_initial=0.1, dt_min=1e-3, dt_max=1.0)
+    straight = AdaptiveStepper(_Counter(), cfg).run(0.0, 5.0, milestones=[1.0, 2.5])
+    assert straight.completed and not straight.interrupted
+    steps = []
+    stop = AdaptiveStepper(_Counter(), TimeConfig(dt_initial=0.1, dt_min=1e-3, dt_max=1.0,
+                                                  max_steps=4))
+    first = stop.run(0.0, 5.0, milestones=[1.0, 2.5])
+    assert first.interrupted and not first.completed and len(first.steps) == 4
+    assert "time.max_steps = 4" in first.message
+    steps += first.steps
+    again = AdaptiveStepper(_Counter(), cfg)
+    last = steps[-1]
+    again.index, again.dt = last.index, last.next_dt
+    rest = again.run(last.t, 5.0, milestones=[1.0, 2.5])
+    assert rest.completed
+    steps += rest.steps
+    assert [(s.index, s.t, s.dt, s.iterations) for s in steps] == [
+        (s.index, s.t, s.dt, s.iterations) for s in straight.steps
+    ]
+
+
+def test_max_wall_time_interrupts():
+    cfg = TimeConfig(dt_initial=0.1, dt_min=1e-3, dt_max=1.0, max_wall_time=1e-9)
+    r = AdaptiveStepper(_Counter(), cfg).run(0.0, 5.0)
+    assert r.interrupted and len(r.steps) == 1 and "max_wall_time" in r.message

@@ -106,3 +106,18 @@ def test_bad_config_fails_at_once_with_the_field_named(tmp_path):
         load_config(bad)
     with pytest.raises(ConfigError, match="does not exist"):
         load_config(tmp_path / "missing.toml")
+
+
+def test_r9_end_values_match_gold(world_run, gold):
+    """R9: the whole driver's values at the protocol milestones are kept as gold."""
+    from spine_fenicsx.output import mesh_hash
+
+    sim, res = world_run
+    rows = sim.history.rows
+    values = {}
+    for t_mark, tag in ((1800.0, "swollen"), (1860.0, "loaded"), (1980.0, "end")):
+        row = min(rows, key=lambda r: abs(r["t_s"] - t_mark))
+        assert abs(row["t_s"] - t_mark) < 1e-9
+        for key in ("idp_MPa", "p_MPa", "dpi_MPa", "height_change_mm", "fluid_volume_mm3"):
+            values[f"{tag}_{key}"] = row[key]
+    gold("isolated_disc_coarse_quick", values, res.newton_iterations, mesh_hash(sim.disc.mesh))

@@ -15,7 +15,7 @@ import spine_fenicsx  # noqa: F401
 
 # isort: split
 
-from spine_fenicsx.config import ConfigError
+from spine_fenicsx.config import ConfigError, merge
 from spine_fenicsx.geometry import DISCS
 from spine_fenicsx.simulations.spine import (
     SIMULATIONS,
@@ -75,6 +75,33 @@ def test_run_simulation_bad_input_returns_2_at_once(tmp_path_factory, capsys):
         assert "mesh.level" in err and "checkpoint" in err
 
 
+def test_resume_refusals_fail_at_once(tmp_path_factory, capsys):
+    """--resume without a checkpoint, of a completed run, or with another config: exit 2."""
+    import numpy as np_
+
+    from spine_fenicsx.config import dumps_toml, to_dict
+
+    out = Path(_tmp(tmp_path_factory, "resume"))
+    assert run_simulation("night-rest", None, None, str(out), False, COMM, resume=True) == 2
+    cfg = load_config("night-rest", None, {"output": {"directory": str(out)}})
+    if COMM.rank == 0:
+        np_.savez(out / "checkpoint.npz", t=1.0)
+        (out / "config.toml").write_text(dumps_toml(to_dict(cfg)))
+        (out / "status.json").write_text('{"state": "completed"}')
+    COMM.Barrier()
+    assert run_simulation("night-rest", None, None, str(out), False, COMM, resume=True) == 2
+    if COMM.rank == 0:
+        (out / "status.json").write_text('{"state": "interrupted"}')
+    COMM.Barrier()
+    # Another mesh level than the interrupted run's: refused before meshing.
+    assert run_simulation("night-rest", None, "default", str(out), False, COMM, resume=True) == 2
+    if COMM.rank == 0:
+        err = capsys.readouterr().err
+        assert "checkpoint.npz does not exist" in err
+        assert "already completed" in err
+        assert "differs from the interrupted run's in mesh.level" in err
+
+
 def test_dead_point_force_resultant():
     """The coupling spreads exactly F: the residual sums to -F, with zero Jacobian."""
     import dolfinx
@@ -113,7 +140,7 @@ def test_dead_point_force_resultant():
 QUICK = {
     "time": {"dt_initial": 20.0, "dt_max": 600.0},
     "protocol": {"dt_max_ramp": 20.0},
-    "output": {"xdmf": False, "plots": False},
+    "output": {"xdmf": False, "plots": False, "render": False},
 }
 #: A quarter of the gravity loads for the two standing runs from the reference state: without
 #: muscles the full load needs dt ~ 2.5 s at the start of the ramp (NaN iterates otherwise).
@@ -127,18 +154,25 @@ def spine_mesh():
     return build_spine_mesh("coarse", comm=COMM)
 
 
+NIGHT = {"protocol": {"rest_time": 600.0}}
+
+
 @pytest.fixture(scope="module")
-def runs(spine_mesh, tmp_path_factory):
-    root = Path(_tmp(tmp_path_factory, "spine"))
+def spine_root(tmp_path_factory):
+    return Path(_tmp(tmp_path_factory, "spine"))
+
+
+@pytest.fixture(scope="module")
+def runs(spine_mesh, spine_root):
+    root = spine_root
     out = {}
     for name, extra in (
-        ("standing", QUARTER),
+        # One run writes every output (XDMF fields, figures, the render) to test them.
+        ("standing", merge(QUARTER, {"output": {"xdmf": True, "plots": True, "render": True}})),
         ("standing-no-muscles", QUARTER),
-        ("night-rest", {"protocol": {"rest_time": 600.0}}),
+        ("night-rest", NIGHT),
         ("standing-after-rest", {"protocol": {"restart_from": str(root / "night-rest")}}),
     ):
-        from spine_fenicsx.config import merge
-
         cfg = load_config(name, None, merge(QUICK, extra))
         sim = SpineSimulation(cfg, COMM, spine_mesh)
         res = sim.run(root / name)
@@ -190,6 +224,101 @@ def test_night_rest_swells_and_restart_continues(runs):
     for d in DISCS:
         assert np.isclose(rows[0][f"idp_{d}_MPa"], last[f"idp_{d}_MPa"], rtol=1e-10, atol=1e-12)
     assert np.isclose(rows[-1]["t_s"], last["t_s"] + 60.0)
+
+
+#: Columns compared between runs (everything but the wall clock).
+def _numeric(row):
+    return {k: v for k, v in row.items() if k not in ("wall_s", "phase")}
+
+
+def _state(folder):
+    """The checkpointed (u, p) of a run folder, ordered by key (rank 0; None elsewhere)."""
+    if COMM.rank != 0:
+        return None
+    with np.load(Path(folder) / "checkpoint.npz") as z:
+        keys, vals = z["keys"], z["values"]
+    order = np.lexsort(keys.T[::-1])
+    return keys[order], vals[order]
+
+
+@pytest.fixture(scope="module")
+def resumed(runs, spine_mesh, spine_root):
+    """night-rest interrupted after 2 steps (time.max_steps), then resumed to the end."""
+    folder = spine_root / "night-rest-resumed"
+    base = merge(QUICK, NIGHT)
+    first = SpineSimulation(
+        load_config("night-rest", None, merge(base, {"time": {"max_steps": 2}})), COMM, spine_mesh
+    ).run(folder)
+    status = COMM.bcast(
+        json.loads((folder / "status.json").read_text()) if COMM.rank == 0 else None, root=0
+    )
+    sim = SpineSimulation(load_config("night-rest", None, base), COMM, spine_mesh, resume=True)
+    return first, status, sim, sim.run(folder)
+
+
+@pytest.mark.slow
+def test_r5_resumed_run_equals_straight_run(runs, resumed):
+    """R5: same ranks, direct solver: 1e-12 relative and equal Newton counts."""
+    first, status, sim, res = resumed
+    straight, sres = runs["night-rest"]
+    assert first.interrupted and not first.completed and len(first.steps) == 2
+    assert status["state"] == "interrupted" and "max_steps" in status["reason"]
+    assert res.completed, res.message
+    assert [s.iterations for s in res.steps] == [s.iterations for s in sres.steps]
+    a, b = sim.history.rows, straight.history.rows
+    assert len(a) == len(b)
+    for ra, rb in zip(a, b, strict=True):
+        na, nb = _numeric(ra), _numeric(rb)
+        assert na.keys() == nb.keys()
+        for k in na:
+            assert np.isclose(float(na[k]), float(nb[k]), rtol=1e-12, atol=1e-15), (ra["step"], k)
+    sa, sb = _state(sim.folder.path), _state(straight.folder.path)
+    if COMM.rank == 0:
+        assert np.array_equal(sa[0], sb[0])
+        assert np.max(np.abs(sa[1] - sb[1])) <= 1e-12 * np.max(np.abs(sb[1]))
+        # The resumed folder holds the history once, and the continued XDMF series.
+        assert (sim.folder.path / "lines-resume-2.xdmf").is_file()
+
+
+@pytest.mark.slow
+def test_r5_resume_refuses_another_configuration(runs, resumed, spine_mesh):
+    _, _, sim, _ = resumed
+    cfg = load_config("night-rest", None, merge(QUICK, {"protocol": {"rest_time": 900.0}}))
+    other = SpineSimulation(cfg, COMM, spine_mesh, resume=True)
+    with pytest.raises(ConfigError, match="protocol.rest_time"):
+        other.run(sim.folder.path)
+
+
+@pytest.mark.slow
+def test_r6_spine_one_rank_equals_all_ranks(runs, tmp_path_factory):
+    """R6: the first three steps of night-rest on COMM_SELF (each rank alone) vs COMM_WORLD."""
+    from spine_fenicsx.geometry import build_spine_mesh
+
+    world, _ = runs["night-rest"]
+    cfg = load_config("night-rest", None, merge(QUICK, merge(NIGHT, {"time": {"max_steps": 3}})))
+    out = Path(_tmp(tmp_path_factory, "self")) / f"rank{COMM.rank}"
+    sim = SpineSimulation(cfg, MPI.COMM_SELF, build_spine_mesh("coarse", comm=MPI.COMM_SELF))
+    res = sim.run(out)
+    assert res.interrupted and len(res.steps) == 3
+    a, b = sim.history.rows, world.history.rows[: len(sim.history.rows)]
+    keys = [k for k in _numeric(a[0]) if k.split("_")[0] in ("idp", "p", "dpi", "height", "fluid")]
+    assert len(keys) == 6 * len(DISCS)
+    for k in keys + ["t_s"]:
+        x, y = np.array([r[k] for r in a]), np.array([r[k] for r in b])
+        assert np.max(np.abs(x - y)) <= 1e-8 * np.max(np.abs(y)), k
+    assert [r["newton_its"] for r in a] == [r["newton_its"] for r in b]
+
+
+@pytest.mark.slow
+def test_r9_spine_end_values_match_gold(runs, gold):
+    """R9: end values of the four shortened protocols on the coarse mesh are kept as gold."""
+    for name, (sim, res) in runs.items():
+        last = _numeric(sim.history.rows[-1])
+        values = {k: v for k, v in last.items()
+                  if k.split("_")[0] in ("idp", "p", "dpi", "height", "fluid", "muscle", "active",
+                                         "contact")}
+        values["t_s"] = last["t_s"]
+        gold(f"spine_coarse_quick_{name}", values, res.newton_iterations, sim.mesh_hash)
 
 
 def test_checkpoint_roundtrip(tmp_path_factory):
@@ -246,3 +375,50 @@ def test_sensitivity_factors_scale_the_fascicle_constants():
     assert default == load_group_constants("MF")
     with pytest.raises(ConfigError, match="muscles.cce_scale"):
         load_config("standing", None, {"muscles": {"cce_scale": -1.0}})
+
+
+@pytest.mark.slow
+def test_report_gathers_the_four_runs(runs, spine_root, tmp_path_factory):
+    """spine-fenicsx report: one table and one page of figures from the four run folders."""
+    import csv
+
+    from spine_fenicsx.simulations.spine_report import report_command
+
+    out = Path(_tmp(tmp_path_factory, "report"))
+    assert report_command(["--results", str(spine_root), "--out", str(out)]) == 0
+    # The render and the XDMF fields of the run with every output on.
+    standing = runs["standing"][0].folder.path
+    if COMM.rank != 0:
+        return
+    for f in ("pressure_render.png", "fields.xdmf", "lines.xdmf", "history.png",
+              "fascicle_forces.png", "idp_vs_invivo.png"):
+        assert (standing / f).is_file(), f
+    xdmf = (standing / "fields.xdmf").read_text()
+    for name in ("osmotic_pressure", "total_pressure", "fibre_stretch_1", "fibre_stretch_2", "J",
+                 "region"):
+        assert f'Name="{name}"' in xdmf, name
+    for f in ("report.md", "report.png", "report.csv", "report.json"):
+        assert (out / f).is_file(), f
+    with open(out / "report.csv", newline="") as fh:
+        table = {r["simulation"]: r for r in csv.DictReader(fh)}
+    assert set(table) == set(runs)
+    for name, (sim, _) in runs.items():
+        for d in DISCS:
+            assert float(table[name][f"idp_{d}_MPa"]) == sim.history.rows[-1][f"idp_{d}_MPa"]
+    cmp = json.loads((out / "report.json").read_text())["comparisons"]
+    st, ar = runs["standing"][0].history.rows[-1], runs["standing-after-rest"][0].history.rows[-1]
+    for d in DISCS:
+        assert np.isclose(cmp["rest_effect_MPa"][d], ar[f"idp_{d}_MPa"] - st[f"idp_{d}_MPa"])
+    md = (out / "report.md").read_text()
+    assert "Missing runs" not in md and "Wilke et al. 1999" in md
+
+
+def test_report_without_runs_fails_clearly(tmp_path_factory, capsys):
+    from spine_fenicsx.simulations.spine_report import report_command
+
+    out = Path(_tmp(tmp_path_factory, "noreport"))
+    assert report_command(["--results", str(out), "--out", str(out / "r")]) == 2
+    assert report_command(["--run", "walking=x", "--out", str(out / "r")]) == 2
+    if COMM.rank == 0:
+        err = capsys.readouterr().err
+        assert "no run folder found" in err and "unknown simulation" in err

@@ -187,6 +187,7 @@ class OutputConfig:
     plots: bool = param(True)
     checkpoint: bool = param(True, doc="checkpoint.npz of the last accepted step")
     idp_radius: float = param(3.0, unit="mm", gt=0, doc="radius of the NP-centre average")
+    render: bool = param(True, doc="PNG render of the deformed spine's pressure (needs pyvista)")
 
 
 @dataclass(frozen=True)
@@ -304,10 +305,16 @@ class SpineModel:
     """
 
     def __init__(
-        self, cfg: SpineConfig, comm: MPI.Comm = MPI.COMM_WORLD, spine_mesh: SpineMesh | None = None
+        self,
+        cfg: SpineConfig,
+        comm: MPI.Comm = MPI.COMM_WORLD,
+        spine_mesh: SpineMesh | None = None,
+        resume: bool = False,
     ) -> None:
         self.cfg = cfg
         self.comm = comm
+        #: Continue the run folder's own checkpoint (an interrupted run) instead of starting anew.
+        self.resume = resume
         t0 = time.perf_counter()
         self.sm = spine_mesh or build_spine_mesh(cfg.mesh.spec(), comm=comm)
         self.mesh_time = time.perf_counter() - t0
@@ -662,10 +669,16 @@ class SpineSimulation:
     """
 
     def __init__(
-        self, cfg: SpineConfig, comm: MPI.Comm = MPI.COMM_WORLD, spine_mesh: SpineMesh | None = None
+        self,
+        cfg: SpineConfig,
+        comm: MPI.Comm = MPI.COMM_WORLD,
+        spine_mesh: SpineMesh | None = None,
+        resume: bool = False,
     ) -> None:
         self.cfg = cfg
         self.comm = comm
+        #: Continue the run folder's own checkpoint (an interrupted run) instead of starting anew.
+        self.resume = resume
         self.restart: ckpt.Checkpoint | None = None
         if cfg.protocol.restart_from:
             # Fail before meshing if the checkpoint is missing.
@@ -686,8 +699,12 @@ class SpineSimulation:
         md = sp.model
         folder = RunFolder(out or cfg.output.directory, comm)
         self.folder = folder
+        resumed = self._resume_state(folder) if self.resume else None
+        suffix = f"-resume-{resumed.step}" if resumed else ""
         folder.write_config(cfg)
         folder.write_provenance(
+            name=f"provenance{suffix}.json",
+            resumed_at_step=resumed.step if resumed else None,
             simulation=cfg.simulation,
             mesh_hash=self.mesh_hash,
             mesh_level=sp.sm.level,
@@ -699,21 +716,23 @@ class SpineSimulation:
         folder.status("running")
         cols = ["step", "t_s", "phase", "dt_s", "newton_its", "residual", "load_factor"]
         cols += list(sp.measure().keys()) + ["min_J", "wall_s"]
-        hist = CSVHistory(folder.path / "history.csv", cols, comm)
+        last = resumed.step if resumed else None
         fcols = ["step", "t_s", "name", "group", "side", "vertebra", "rest_length", "length",
                  "strain", "zeta", "force", "force_active", "force_passive", "force_matrix"]
-        fhist = CSVHistory(folder.path / "fascicles.csv", fcols, comm)
-        self.fascicle_history: list[dict[str, Any]] = []
+        try:
+            hist = CSVHistory(folder.path / "history.csv", cols, comm, resume_step=last)
+            fhist = CSVHistory(folder.path / "fascicles.csv", fcols, comm, resume_step=last)
+        except ValueError as e:
+            raise ckpt.CheckpointError(str(e)) from e
+        self.fascicle_history: list[dict[str, Any]] = list(fhist.rows)
         writer = None
         lines = [s for s in (sp.fascicles, sp.ligaments) if s is not None]
-        lwriter = LineMeshWriter(comm, lines, folder.path / "lines.xdmf") if lines else None
+        # A resumed run continues its XDMF series in new files (fields-resume-<step>.xdmf).
+        lwriter = (
+            LineMeshWriter(comm, lines, folder.path / f"lines{suffix}.xdmf") if lines else None
+        )
         if cfg.output.xdmf:
-            writer = FieldWriter(folder.path / "fields.xdmf", sp.sm.mesh, sp.sm.cell_tags)
-            writer.add_cell_field("J", md.jacobian_expr())
-            np_cells = np.concatenate(
-                [sp.sm.cell_tags.find(t) for t in md.regions[0].tags]
-            ).astype(np.int32)
-            writer.add_cell_field("total_pressure_np", sp.idp_expr, np_cells)
+            writer = self._field_writer(folder.path / f"fields{suffix}.xdmf")
         log0(
             comm,
             f"{cfg.simulation}: mesh {sp.sm.level}, {sp.cells} cells, {sp.dofs} dofs, "
@@ -757,15 +776,17 @@ class SpineSimulation:
                     f"({info.wall_time:.1f} s)",
                 )
                 if cfg.output.checkpoint:
-                    ckpt.write(folder.path, md, t, info.index, self.mesh_hash, comm)
+                    ckpt.write(folder.path, md, t, info.index, self.mesh_hash, comm,
+                               dt=info.next_dt)
 
         # Row 0: the initial state (the reference, or the restart state), before the Donnan
         # switch-on when starting from the reference.
-        scale = float(md.osmotic_scale.value)
-        if self.restart is None:
-            md.osmotic_scale.value = 0.0
-        record(sp.t_start, None)
-        md.osmotic_scale.value = scale
+        if resumed is None:
+            scale = float(md.osmotic_scale.value)
+            if self.restart is None:
+                md.osmotic_scale.value = 0.0
+            record(sp.t_start, None)
+            md.osmotic_scale.value = scale
         stepper = AdaptiveStepper(
             sp,
             cfg.time,
@@ -778,10 +799,20 @@ class SpineSimulation:
                 else cfg.time.dt_max
             ),
         )
-        if self.restart is not None and self.restart.dt > 0:
+        t0 = sp.t_start
+        if resumed is not None:
+            # Exactly where the interrupted run was: time, step index and the next step size.
+            t0, stepper.index, stepper.dt = resumed.t, resumed.step, resumed.dt
+            log0(comm, f"resuming {folder.path} at step {resumed.step}, t = {resumed.t:.6g} s, "
+                       f"next dt = {resumed.dt:.4g} s ({len(hist.rows)} history rows kept)")
+        elif self.restart is not None and self.restart.dt > 0:
             stepper.dt = min(cfg.time.dt_initial, self.restart.dt)
-        marks = [m for m in (sp.t_load, sp.t_ramp_end) if sp.t_start < m < sp.t_end]
-        result = stepper.run(sp.t_start, sp.t_end, milestones=marks)
+        marks = [m for m in (sp.t_load, sp.t_ramp_end) if t0 < m < sp.t_end]
+        result = stepper.run(t0, sp.t_end, milestones=marks)
+        if resumed is not None:
+            # Steps and Newton counts of the whole run, not only of this invocation.
+            result.steps = [_row_step(r) for r in hist.rows[1:] if r["step"] <= resumed.step] + \
+                result.steps
         hist.close()
         fhist.close()
         if writer is not None:
@@ -793,7 +824,11 @@ class SpineSimulation:
         self.result = result
         summary = self.summary(hist, result, wall)
         folder.write_json("summary.json", summary)
-        if result.completed:
+        if result.interrupted:
+            folder.status("interrupted", t_end=result.t_end, reason=result.message, wall_s=wall)
+            log0(comm, f"INTERRUPTED: {result.message}. Continue with --resume (same --out); "
+                       f"results up to t = {result.t_end:.6g} s are in {folder.path}")
+        elif result.completed:
             folder.status("completed", t_end=result.t_end, wall_s=wall)
             log0(
                 comm,
@@ -808,7 +843,64 @@ class SpineSimulation:
             from spine_fenicsx.simulations import spine_plots
 
             spine_plots.plot_all(self, folder.path)
+        if cfg.output.render:
+            self.render(folder.path / "pressure_render.png")
         return result
+
+    def render(self, path: Path) -> Path | None:
+        """Mid-sagittal cut of the deformed spine, discs coloured by total pressure (collective)."""
+        from spine_fenicsx.plots import render_cut
+
+        sp, md = self.spine, self.spine.model
+        parts, disc_cells = [], []
+        for reg in md.regions:
+            if reg.name in ("nucleus_pulposus", "annulus_fibrosus", "cartilage_endplate"):
+                cells = np.concatenate([sp.sm.cell_tags.find(t) for t in reg.tags]).astype(np.int32)
+                parts.append((md.hydrostatic_pressure_expr(reg.name), cells))
+                disc_cells.append(cells)
+        n = sp.sm.mesh.topology.index_map(3).size_local
+        bone = np.setdiff1d(np.arange(n, dtype=np.int32), np.concatenate(disc_cells))
+        t = self.history.rows[-1]["t_s"]
+        return render_cut(
+            md, parts, bone, path,
+            f"{self.cfg.simulation}, t = {t / 3600:.2f} h: total pressure in the discs, "
+            "mid-sagittal cut (anterior right)",
+        )
+
+    def _field_writer(self, path: Path) -> FieldWriter:
+        """XDMF of u, p (P1) and cell fields.
+
+        J everywhere; Delta pi and the total pressure in the disc tissues; the annulus fibre
+        stretch of both families; region tags.
+        """
+        sp, md = self.spine, self.spine.model
+        writer = FieldWriter(path, sp.sm.mesh, sp.sm.cell_tags)
+        writer.add_cell_field("J", md.jacobian_expr())
+
+        def cells(names: list[str]) -> np.ndarray:
+            regs = [r for r in md.regions if r.name in names]
+            return np.concatenate(
+                [sp.sm.cell_tags.find(t) for r in regs for t in r.tags]
+            ).astype(np.int32)
+
+        for reg in ("nucleus_pulposus", "annulus_fibrosus", "cartilage_endplate"):
+            # Delta pi and the total hydrostatic pressure with each disc tissue's own law.
+            writer.add_cell_field("osmotic_pressure", md.osmotic_pressure_expr(reg), cells([reg]))
+            writer.add_cell_field("total_pressure", md.hydrostatic_pressure_expr(reg), cells([reg]))
+        af = cells(["annulus_fibrosus"])
+        for i in range(len(md.laws["annulus_fibrosus"].fibres)):
+            writer.add_cell_field(
+                f"fibre_stretch_{i + 1}", md.fibre_stretch_expr("annulus_fibrosus", i), af
+            )
+        return writer
+
+    def _resume_state(self, folder: RunFolder) -> ckpt.Checkpoint:
+        """Restore the folder's own checkpoint; refuse a folder run with another configuration."""
+        _check_resume_config(folder.path, self.cfg, self.comm)
+        c = ckpt.read(folder.path, self.spine.model, self.mesh_hash, self.comm)
+        if not c.dt > 0:
+            raise ckpt.CheckpointError(f"cannot resume: {c.path} has no step size (dt = {c.dt})")
+        return c
 
     def summary(self, hist: CSVHistory, result: RunResult, wall: float) -> dict[str, Any]:
         """The summary.json content: inputs, mesh size, end values per level, muscle forces."""
@@ -867,6 +959,27 @@ class SpineSimulation:
         }
 
 
+#: Config keys that may differ between an interrupted run and its resumption.
+RESUME_FREE = frozenset({"time.max_steps", "time.max_wall_time", "output.directory"})
+
+
+def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _row_step(r: dict[str, Any]) -> StepInfo:
+    """A StepInfo rebuilt from a history row (for the totals of a resumed run)."""
+    return StepInfo(index=int(r["step"]), t=float(r["t_s"]), dt=float(r["dt_s"]),
+                    iterations=int(r["newton_its"]), residual=float(r["residual"]), retries=0,
+                    wall_time=0.0, phase=str(r["phase"]))
+
+
 def _resolve_restart(cfg_data: dict, out: str | None) -> None:
     """A relative ``restart_from`` that does not exist is looked for next to ``out``."""
     proto = cfg_data.get("protocol", {})
@@ -884,6 +997,9 @@ def run_simulation(
     out: str | None = None,
     quick: bool = False,
     comm: MPI.Comm = MPI.COMM_WORLD,
+    resume: bool = False,
+    max_steps: int | None = None,
+    max_wall_time: float | None = None,
 ) -> int:
     """Run one of the four spine simulations (the CLI entry point).
 
@@ -894,11 +1010,16 @@ def run_simulation(
         out: the run folder (default: ``output.directory`` of the config).
         quick: the shortened protocol of :func:`quick_overrides`.
         comm: MPI communicator.
+        resume: continue the interrupted run in ``out`` from its own checkpoint (same
+            configuration; completed steps are kept, the history continues).
+        max_steps: interrupt after this many steps (``time.max_steps``; resumable).
+        max_wall_time: interrupt after this many seconds (``time.max_wall_time``; resumable).
 
     Returns:
         0 completed, 1 stopped (dt below dt_min; results so far are written), 2 bad input
-        (configuration, mesh level, missing/mismatching restart checkpoint); the message is
-        printed on rank 0 to stderr.
+        (configuration, mesh level, missing/mismatching restart checkpoint, nothing to resume),
+        3 interrupted on purpose (resume with ``resume=True``); the message is printed on rank 0
+        to stderr.
     """
     import sys
 
@@ -910,6 +1031,10 @@ def run_simulation(
             overrides["mesh"] = {"level": mesh}
     if out:
         overrides.setdefault("output", {})["directory"] = out
+    if max_steps is not None:
+        overrides.setdefault("time", {})["max_steps"] = max_steps
+    if max_wall_time is not None:
+        overrides.setdefault("time", {})["max_wall_time"] = max_wall_time
     try:
         if name not in SIMULATIONS:
             raise ConfigError(f"simulation {name!r}: expected one of {', '.join(SIMULATIONS)}")
@@ -917,15 +1042,58 @@ def run_simulation(
         data = merge(data, overrides)
         _resolve_restart(data, out)
         cfg = _from_data(name, data)
-        sim = SpineSimulation(cfg, comm)
+        if resume:
+            _require_resumable(Path(cfg.output.directory), cfg, comm)
+        sim = SpineSimulation(cfg, comm, resume=resume)
+        result = sim.run()
     except (ConfigError, ckpt.CheckpointError) as e:
         if comm.rank == 0:
             print(f"spine-fenicsx run {name}: {e}", file=sys.stderr, flush=True)
         return 2
-    result = sim.run()
     if comm.rank == 0:
         print(f"summary: {sim.folder.path / 'summary.json'}", flush=True)
-    return 0 if result.completed else 1
+    return 0 if result.completed else 3 if result.interrupted else 1
+
+
+def _check_resume_config(folder: Path, cfg: SpineConfig, comm: MPI.Comm) -> None:
+    """Refuse to resume ``folder`` with a configuration other than the interrupted run's."""
+    import tomllib
+
+    from spine_fenicsx.config import dumps_toml
+
+    path = folder / "config.toml"
+    saved = None
+    if comm.rank == 0 and path.is_file():
+        saved = tomllib.loads(path.read_text())
+    saved = comm.bcast(saved, root=0)
+    if saved is None:
+        raise ckpt.CheckpointError(f"cannot resume: {path} does not exist (nothing to resume)")
+    a, b = _flat(saved), _flat(tomllib.loads(dumps_toml(to_dict(cfg))))
+    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in RESUME_FREE)
+    if diff:
+        raise ckpt.CheckpointError(
+            f"cannot resume {folder}: the configuration differs from the interrupted run's in "
+            f"{', '.join(diff)} (only {', '.join(sorted(RESUME_FREE))} may change)"
+        )
+
+
+def _require_resumable(folder: Path, cfg: SpineConfig, comm: MPI.Comm) -> None:
+    """Fail before meshing if ``folder`` holds no checkpoint of its own or a completed run."""
+    import json
+
+    msg = ""
+    if comm.rank == 0:
+        if not (folder / ckpt.FILE).is_file():
+            msg = (f"cannot resume: {folder / ckpt.FILE} does not exist (no step of a run in "
+                   f"{folder} was completed; give the interrupted run's --out)")
+        elif (folder / "status.json").is_file():
+            state = json.loads((folder / "status.json").read_text()).get("state")
+            if state == "completed":
+                msg = f"cannot resume: the run in {folder} is already completed"
+    msg = comm.bcast(msg, root=0)
+    if msg:
+        raise ckpt.CheckpointError(msg)
+    _check_resume_config(folder, cfg, comm)
 
 
 def _from_data(name: str, data: dict) -> SpineConfig:

@@ -588,7 +588,10 @@ def _register_spine() -> None:
 
         muscles = load(None, None).muscles.fascicles
         no_muscles = f"simulation {name!r} runs without fascicles"
-        quick = merge(spine.quick_overrides(name), {"output": {"xdmf": False, "plots": False}})
+        quick = merge(
+            spine.quick_overrides(name),
+            {"output": {"xdmf": False, "plots": False, "render": False}},
+        )
         register(
             name,
             driver_simulation(
@@ -610,7 +613,7 @@ def _register_spine() -> None:
                     *((f"muscle_{v}_N" for v in VERTEBRAE) if muscles else ()),
                 ),
                 quick=quick,
-                study={"output": {"plots": False}},
+                study={"output": {"plots": False, "render": False}},
                 refine={"time": {"newton_fast": 1000, "newton_slow": 1000}},
                 levels=dict(MESH_LEVELS),
             ),
