@@ -119,7 +119,7 @@ class RunFolder:
         if self.comm.rank == 0:
             (self.path / "config.toml").write_text(dumps_toml(to_dict(cfg)))
 
-    def write_provenance(self, name: str = "provenance.json", **extra: Any) -> None:
+    def write_provenance(self, filename: str = "provenance.json", **extra: Any) -> None:
         """Versions, code state, ranks and anything passed (mesh hash, PETSc options...)."""
         info = {
             "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
@@ -129,7 +129,7 @@ class RunFolder:
             "host": platform.node(),
         }
         info.update(extra)
-        self.write_json(name, info)
+        self.write_json(filename, info)
 
     def write_json(self, name: str, data: Any) -> None:
         """Write a JSON file (rank 0)."""
@@ -265,8 +265,15 @@ class FieldWriter:
         Calling again with the same ``name`` adds another part (e.g. the same quantity with the
         law of another region on that region's cells); cells outside every part are 0.
         """
+        import ufl
+
         if name not in self._fields:
             self._fields[name] = (dolfinx.fem.Function(self.D0, name=name), [])
+        if isinstance(expr, ufl.constantvalue.ScalarValue | ufl.constantvalue.Zero):
+            # A constant (e.g. no Donnan pressure in a tissue without fixed charges) has no mesh
+            # to build an Expression on: its cells are set directly.
+            self._fields[name][1].append((float(expr), cells))
+            return
         pts = self.D0.element.interpolation_points
         self._fields[name][1].append((dolfinx.fem.Expression(expr, pts), cells))
 
@@ -279,7 +286,10 @@ class FieldWriter:
         for f, parts in self._fields.values():
             f.x.array[:] = 0.0
             for expr, cells in parts:
-                if cells is None:
+                if isinstance(expr, float):
+                    dofs = slice(None) if cells is None else self.D0.dofmap.list[cells].ravel()
+                    f.x.array[dofs] = expr
+                elif cells is None:
                     f.interpolate(expr)
                 else:
                     f.interpolate(expr, cells0=cells)

@@ -703,7 +703,7 @@ class SpineSimulation:
         suffix = f"-resume-{resumed.step}" if resumed else ""
         folder.write_config(cfg)
         folder.write_provenance(
-            name=f"provenance{suffix}.json",
+            filename=f"provenance{suffix}.json",
             resumed_at_step=resumed.step if resumed else None,
             simulation=cfg.simulation,
             mesh_hash=self.mesh_hash,
@@ -811,8 +811,8 @@ class SpineSimulation:
         result = stepper.run(t0, sp.t_end, milestones=marks)
         if resumed is not None:
             # Steps and Newton counts of the whole run, not only of this invocation.
-            result.steps = [_row_step(r) for r in hist.rows[1:] if r["step"] <= resumed.step] + \
-                result.steps
+            done = [_row_step(r) for r in hist.rows if 1 <= r["step"] <= resumed.step]
+            result.steps = done + result.steps
         hist.close()
         fhist.close()
         if writer is not None:

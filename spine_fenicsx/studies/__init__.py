@@ -581,6 +581,10 @@ def _register_spine() -> None:
     from spine_fenicsx.geometry import DISCS, MESH_LEVELS, VERTEBRAE
     from spine_fenicsx.simulations import spine
 
+    from spine_fenicsx.materials import _read_csv
+
+    # The muscle groups of data/fascicles.csv, in file order.
+    groups = list(dict.fromkeys(str(r["group"]) for r in _read_csv("fascicles.csv")))
     for name in spine.SIMULATIONS:
 
         def load(path: Any, overrides: dict | None, _n: str = name) -> Any:
@@ -611,6 +615,9 @@ def _register_spine() -> None:
                 default_quantities=(
                     *(f"idp_{d}_MPa" for d in DISCS),
                     *((f"muscle_{v}_N" for v in VERTEBRAE) if muscles else ()),
+                    # Summed force per muscle group (summary.json), issue 6.
+                    *((f"muscle_force_per_group.{g}.force_N" for g in groups)
+                      if muscles else ()),
                 ),
                 quick=quick,
                 study={"output": {"plots": False, "render": False}},
