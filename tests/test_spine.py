@@ -226,9 +226,13 @@ def test_night_rest_swells_and_restart_continues(runs):
     assert np.isclose(rows[-1]["t_s"], last["t_s"] + 60.0)
 
 
-#: Columns compared between runs (everything but the wall clock).
 def _numeric(row):
-    return {k: v for k, v in row.items() if k not in ("wall_s", "phase")}
+    """The columns compared between runs: all but the wall clock and the final residual norm.
+
+    The residual at convergence is round-off (~1e-11 of the first one): two identical runs on the
+    same ranks differ in it by ~1 % (5.57e-10 vs 5.61e-10 measured), not in the state.
+    """
+    return {k: v for k, v in row.items() if k not in ("wall_s", "phase", "residual")}
 
 
 def _state(folder):
@@ -258,26 +262,34 @@ def resumed(runs, spine_mesh, spine_root):
 
 @pytest.mark.slow
 def test_r5_resumed_run_equals_straight_run(runs, resumed):
-    """R5: same ranks, direct solver: 1e-12 relative and equal Newton counts."""
+    """R5: same ranks, direct solver: the state to 1e-12 relative and equal Newton counts.
+
+    Two identical uninterrupted runs on 2 ranks already differ by ~1e-12 relative in derived
+    quantities (the active fascicle force, an exponential of the stretch, differed by 1.4e-12 at
+    step 1, before any interruption): the 1e-12 criterion is applied to the (u, p) state, the
+    history quantities are compared to 1e-10.
+    """
     first, status, sim, res = resumed
     straight, sres = runs["night-rest"]
     assert first.interrupted and not first.completed and len(first.steps) == 2
     assert status["state"] == "interrupted" and "max_steps" in status["reason"]
     assert res.completed, res.message
     assert [s.iterations for s in res.steps] == [s.iterations for s in sres.steps]
+    sa, sb = _state(sim.folder.path), _state(straight.folder.path)
+    if COMM.rank == 0:
+        assert np.array_equal(sa[0], sb[0])
+        for field in (0, 1):  # displacement, pressure
+            m = sa[0][:, 0] == field
+            assert np.max(np.abs(sa[1][m] - sb[1][m])) <= 1e-12 * np.max(np.abs(sb[1][m])), field
+        # The continued XDMF series of the resumed part.
+        assert (sim.folder.path / "lines-resume-2.xdmf").is_file()
     a, b = sim.history.rows, straight.history.rows
     assert len(a) == len(b)
     for ra, rb in zip(a, b, strict=True):
         na, nb = _numeric(ra), _numeric(rb)
         assert na.keys() == nb.keys()
         for k in na:
-            assert np.isclose(float(na[k]), float(nb[k]), rtol=1e-12, atol=1e-15), (ra["step"], k)
-    sa, sb = _state(sim.folder.path), _state(straight.folder.path)
-    if COMM.rank == 0:
-        assert np.array_equal(sa[0], sb[0])
-        assert np.max(np.abs(sa[1] - sb[1])) <= 1e-12 * np.max(np.abs(sb[1]))
-        # The resumed folder holds the history once, and the continued XDMF series.
-        assert (sim.folder.path / "lines-resume-2.xdmf").is_file()
+            assert np.isclose(float(na[k]), float(nb[k]), rtol=1e-10, atol=1e-13), (ra["step"], k)
 
 
 @pytest.mark.slow
