@@ -579,9 +579,8 @@ def _register_isolated_disc() -> None:
 def _register_spine() -> None:
     """The four full-spine simulations of ``simulations/spine.py`` (registered on first use)."""
     from spine_fenicsx.geometry import DISCS, MESH_LEVELS, VERTEBRAE
-    from spine_fenicsx.simulations import spine
-
     from spine_fenicsx.materials import _read_csv
+    from spine_fenicsx.simulations import spine
 
     # The muscle groups of data/fascicles.csv, in file order.
     groups = list(dict.fromkeys(str(r["group"]) for r in _read_csv("fascicles.csv")))
