@@ -34,6 +34,7 @@ import gmsh  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
 from spine_fenicsx.config import param  # noqa: E402
+from spine_fenicsx.partition import shared_facet_partitioner  # noqa: E402
 
 NP, AF, CEP_INF, CEP_SUP, PLATE_INF, PLATE_SUP = 1, 2, 3, 4, 5, 6
 FIXED, LOADED, OUTER, CEP_BONE_INF, CEP_BONE_SUP = 10, 11, 12, 13, 14
@@ -202,7 +203,9 @@ def build_disc_mesh(
         gmsh.option.setNumber("Mesh.RandomSeed", 1)
         gmsh.model.mesh.generate(3)
         gmsh.model.mesh.optimize("Netgen")
-    data = dolfinx.io.gmsh.model_to_mesh(gmsh.model, comm, 0, gdim=3)
+    data = dolfinx.io.gmsh.model_to_mesh(
+        gmsh.model, comm, 0, gdim=3, partitioner=shared_facet_partitioner()
+    )
     if comm.rank == 0:
         gmsh.finalize()
     mesh = data.mesh

@@ -120,6 +120,8 @@ def build_spine_mesh(level: str | float = "default", params: GeometryParams | st
     """
     import dolfinx.io.gmsh as dgmsh
 
+    from spine_fenicsx.partition import shared_facet_partitioner
+
     p = params if isinstance(params, GeometryParams) else load_params(params)
     sf = size_factor(level)
     lname = level if isinstance(level, str) else f"sf{sf:g}"
@@ -153,7 +155,8 @@ def build_spine_mesh(level: str | float = "default", params: GeometryParams | st
         raise payload
     groups, lms, report = payload
     try:
-        data = dgmsh.model_to_mesh(gmsh.model if comm.rank == 0 else None, comm, 0, gdim=3)
+        data = dgmsh.model_to_mesh(gmsh.model if comm.rank == 0 else None, comm, 0, gdim=3,
+                                  partitioner=shared_facet_partitioner())
     finally:
         if started:
             gmsh.finalize()
