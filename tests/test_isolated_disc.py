@@ -121,3 +121,20 @@ def test_r9_end_values_match_gold(world_run, gold):
         for key in ("idp_MPa", "p_MPa", "dpi_MPa", "height_change_mm", "fluid_volume_mm3"):
             values[f"{tag}_{key}"] = row[key]
     gold("isolated_disc_coarse_quick", values, res.newton_iterations, mesh_hash(sim.disc.mesh))
+
+
+def test_mesh_has_shared_facet_ghosts(world_run):
+    """Interior-facet integrals (disc height over CEP-bone facets) need shared-facet ghosts."""
+    import dolfinx
+    import ufl
+
+    sim, _ = world_run
+    mesh = sim.disc.mesh
+    ghosts = mesh.topology.index_map(mesh.topology.dim).num_ghosts
+    assert (ghosts > 0) == (MPI.COMM_WORLD.size > 1)
+    # An interior facet integral over the whole mesh assembles on every rank count.
+    dS = ufl.Measure("dS", domain=mesh, metadata={"quadrature_degree": 1})
+    area = mesh.comm.allreduce(
+        dolfinx.fem.assemble_scalar(dolfinx.fem.form(1.0 * dS)), op=MPI.SUM
+    )
+    assert area > 0
