@@ -158,16 +158,22 @@ def _value(text: str) -> Any:
         return text
 
 
+def read_csv_rows(path: str | Path) -> tuple[list[str], list[dict[str, Any]]]:
+    """Column names and rows of a history CSV written here; numbers as floats, text as str."""
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        rows = [{k: _value(v) for k, v in r.items()} for r in reader]
+        return list(reader.fieldnames or []), rows
+
+
 def _read_rows(path: Path, columns: list[str], last_step: int) -> tuple[list[dict[str, Any]], str]:
     """Rows of an existing history with step <= last_step, or an error message."""
     if not path.is_file():
         return [], f"cannot resume: {path} does not exist"
-    with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        if reader.fieldnames != columns:
-            return [], (f"cannot resume: the columns of {path} differ from this run's "
-                        f"({len(reader.fieldnames or [])} vs {len(columns)} columns)")
-        rows = [{k: _value(v) for k, v in r.items()} for r in reader]
+    names, rows = read_csv_rows(path)
+    if names != columns:
+        return [], (f"cannot resume: the columns of {path} differ from this run's "
+                    f"({len(names)} vs {len(columns)} columns)")
     for r in rows:
         r["step"] = int(r["step"])
     return [r for r in rows if r["step"] <= last_step], ""

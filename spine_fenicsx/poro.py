@@ -223,10 +223,7 @@ class PoroModel:
         """Fibre directions must be unit vectors at every quadrature point of the region."""
         if not self.laws[reg.name].fibres:
             return
-        tdim = self.mesh.topology.dim
-        n_local = self.mesh.topology.index_map(tdim).size_local
-        cells = np.unique(np.concatenate([self.cell_tags.find(t) for t in reg.tags]))
-        cells = cells[cells < n_local].astype(np.int32)
+        cells = self.region_cells(reg.name, owned=True)
         pts, _ = basix.make_quadrature(self.mesh.basix_cell(), self.qdeg)
         worst = 0.0
         for i, (a0, _, _) in enumerate(self.laws[reg.name].fibres):
@@ -243,6 +240,16 @@ class PoroModel:
                     f"region {reg.name!r}: fibre family {i} is not a unit vector field "
                     f"(max | |a| - 1 | = {worst:.3g}); fibre directions must be normalised"
                 )
+
+    def region_cells(self, *names: str, owned: bool = False) -> np.ndarray:
+        """Local cells (sorted, int32) of the named regions; ``owned``: without ghost cells."""
+        tags = [t for r in self.regions if r.name in names for t in r.tags]
+        if not tags:
+            return np.zeros(0, dtype=np.int32)
+        cells = np.unique(np.concatenate([self.cell_tags.find(t) for t in tags])).astype(np.int32)
+        if owned:
+            cells = cells[cells < self.mesh.topology.index_map(self.mesh.topology.dim).size_local]
+        return cells
 
     def _cells_of(self, porous: bool) -> np.ndarray:
         tags = [t for r in self.regions if r.porous == porous for t in r.tags]
@@ -383,7 +390,6 @@ class PoroModel:
         message names the region, the value and the location (reference coordinates).
         """
         tdim = self.mesh.topology.dim
-        n_local = self.mesh.topology.index_map(tdim).size_local
         per_region: dict[str, float] = {}
         worst_msg = ""
         ok = True
@@ -395,8 +401,7 @@ class PoroModel:
             return StepCheck(False, float("nan"), "the state contains NaN/Inf", {})
         global_min = np.inf
         for reg in self.regions:
-            cells = np.unique(np.concatenate([self.cell_tags.find(t) for t in reg.tags]))
-            cells = cells[cells < n_local].astype(np.int32)
+            cells = self.region_cells(reg.name, owned=True)
             vals, _ = self._quadrature_J(cells)
             local_min = float(vals.min()) if vals.size else np.inf
             where = np.zeros(3)

@@ -309,12 +309,9 @@ class SpineModel:
         cfg: SpineConfig,
         comm: MPI.Comm = MPI.COMM_WORLD,
         spine_mesh: SpineMesh | None = None,
-        resume: bool = False,
     ) -> None:
         self.cfg = cfg
         self.comm = comm
-        #: Continue the run folder's own checkpoint (an interrupted run) instead of starting anew.
-        self.resume = resume
         t0 = time.perf_counter()
         self.sm = spine_mesh or build_spine_mesh(cfg.mesh.spec(), comm=comm)
         self.mesh_time = time.perf_counter() - t0
@@ -852,14 +849,9 @@ class SpineSimulation:
         from spine_fenicsx.plots import render_cut
 
         sp, md = self.spine, self.spine.model
-        parts, disc_cells = [], []
-        for reg in md.regions:
-            if reg.name in ("nucleus_pulposus", "annulus_fibrosus", "cartilage_endplate"):
-                cells = np.concatenate([sp.sm.cell_tags.find(t) for t in reg.tags]).astype(np.int32)
-                parts.append((md.hydrostatic_pressure_expr(reg.name), cells))
-                disc_cells.append(cells)
+        parts = [(md.hydrostatic_pressure_expr(r), md.region_cells(r)) for r in DISC_TISSUES]
         n = sp.sm.mesh.topology.index_map(3).size_local
-        bone = np.setdiff1d(np.arange(n, dtype=np.int32), np.concatenate(disc_cells))
+        bone = np.setdiff1d(np.arange(n, dtype=np.int32), md.region_cells(*DISC_TISSUES))
         t = self.history.rows[-1]["t_s"]
         return render_cut(
             md, parts, bone, path,
@@ -876,18 +868,12 @@ class SpineSimulation:
         sp, md = self.spine, self.spine.model
         writer = FieldWriter(path, sp.sm.mesh, sp.sm.cell_tags)
         writer.add_cell_field("J", md.jacobian_expr())
-
-        def cells(names: list[str]) -> np.ndarray:
-            regs = [r for r in md.regions if r.name in names]
-            return np.concatenate(
-                [sp.sm.cell_tags.find(t) for r in regs for t in r.tags]
-            ).astype(np.int32)
-
-        for reg in ("nucleus_pulposus", "annulus_fibrosus", "cartilage_endplate"):
+        for reg in DISC_TISSUES:
             # Delta pi and the total hydrostatic pressure with each disc tissue's own law.
-            writer.add_cell_field("osmotic_pressure", md.osmotic_pressure_expr(reg), cells([reg]))
-            writer.add_cell_field("total_pressure", md.hydrostatic_pressure_expr(reg), cells([reg]))
-        af = cells(["annulus_fibrosus"])
+            cells = md.region_cells(reg)
+            writer.add_cell_field("osmotic_pressure", md.osmotic_pressure_expr(reg), cells)
+            writer.add_cell_field("total_pressure", md.hydrostatic_pressure_expr(reg), cells)
+        af = md.region_cells("annulus_fibrosus")
         for i in range(len(md.laws["annulus_fibrosus"].fibres)):
             writer.add_cell_field(
                 f"fibre_stretch_{i + 1}", md.fibre_stretch_expr("annulus_fibrosus", i), af
@@ -959,6 +945,8 @@ class SpineSimulation:
         }
 
 
+#: The porous (disc) regions of the spine model.
+DISC_TISSUES = ("nucleus_pulposus", "annulus_fibrosus", "cartilage_endplate")
 #: Config keys that may differ between an interrupted run and its resumption.
 RESUME_FREE = frozenset({"time.max_steps", "time.max_wall_time", "output.directory"})
 

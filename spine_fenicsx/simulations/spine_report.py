@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from spine_fenicsx.geometry import DISCS, VERTEBRAE
+from spine_fenicsx.output import read_csv_rows
 from spine_fenicsx.simulations.spine_plots import LEVEL_NAMES, _plt, invivo_ranges
 
 SIMULATIONS = ("standing", "standing-no-muscles", "night-rest", "standing-after-rest")
@@ -52,16 +53,8 @@ class Run:
         return [r for r in self.fascicles if r["step"] == step]
 
 
-def _num(v: str) -> Any:
-    try:
-        return float(v)
-    except ValueError:
-        return v
-
-
 def _read_csv(path: Path) -> list[dict[str, Any]]:
-    with open(path, newline="") as fh:
-        return [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(fh)]
+    return read_csv_rows(path)[1]
 
 
 def load_run(name: str, path: str | Path) -> Run:
