@@ -6,8 +6,8 @@ the same invocation, so keep their order.
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_spine.py --level coarse [--out results/bench] [--quick]
-    .venv/bin/mpirun -n 2 .venv/bin/python benchmarks/bench_spine.py --level coarse
+    .venv/bin/python benchmarks/bench_spine.py --level default [--out results/bench] [--quick]
+    .venv/bin/mpirun -n 2 .venv/bin/python benchmarks/bench_spine.py --level default
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from spine_fenicsx.simulations.spine import (  # noqa: E402
 def main() -> None:
     """Run the benchmark."""
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--level", default="coarse", help="mesh level or size factor")
+    ap.add_argument("--level", default="default", help="mesh level or size factor")
     ap.add_argument("--out", default="results/bench-spine")
     ap.add_argument("--quick", action="store_true", help="shortened protocols")
     ap.add_argument("--only", nargs="*", default=list(SIMULATIONS), choices=SIMULATIONS)

@@ -169,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a simulation")
     r.add_argument("simulation", nargs="?", default="isolated-disc", choices=SIMULATIONS)
     r.add_argument("--config", help="TOML configuration file (see spine_fenicsx/configs)")
-    r.add_argument("--mesh", help="mesh level: coarse, default, fine, finer")
+    r.add_argument("--mesh", help="mesh level (spine: coarse, default, fine, finer, finest; isolated disc: coarse, default, fine, finer)")
     r.add_argument("--out", help="output folder (default from the config)")
     r.add_argument(
         "--quick",

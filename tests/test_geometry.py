@@ -223,24 +223,30 @@ def test_facet_gap_is_real(coarse):
             assert dist > 0.9 * gap, (d, s, dist)
 
 
-def test_levels_nest_and_order():
+def test_levels_are_geometrically_similar():
+    """Every element size of every level is the default level's times one common ratio."""
     p = load_params()
     names = sorted(MESH_LEVELS, key=MESH_LEVELS.get, reverse=True)  # coarse first
+    assert names == ["coarse", "default", "fine", "finer", "finest"]
+    base = element_sizes(p, 1.0)
+    assert base == {"NP": p.mesh.nucleus, "AF": p.mesh.annulus, "CEP": p.mesh.cep,
+                    "cortical": p.mesh.cortical, "endplate": p.mesh.endplate,
+                    "cancellous": p.mesh.cancellous, "posterior": p.mesh.posterior,
+                    "S1_bone": p.mesh.sacrum, "cartilage": p.mesh.cartilage}
     sizes = [element_sizes(p, MESH_LEVELS[n]) for n in names]
     for big, small in zip(sizes[:-1], sizes[1:], strict=True):
-        assert all(big[k] >= small[k] for k in big)
-        assert any(big[k] > small[k] for k in big)
-    assert names[0] == "coarse" and names[-2:] == ["fine", "finer"]
+        ratios = {k: big[k] / small[k] for k in big}
+        assert all(abs(r - 2 ** 0.5) < 1e-12 for r in ratios.values()), ratios
 
 
 def test_cell_counts_ordered_and_deterministic(coarse):
     again = build_spine_mesh("coarse", comm=COMM)
     assert again.report["hash"] == coarse.report["hash"]
-    medium = build_spine_mesh("medium", comm=COMM)
+    default = build_spine_mesh("default", comm=COMM)
     n_c = coarse.mesh.topology.index_map(3).size_global
-    n_m = medium.mesh.topology.index_map(3).size_global
-    assert n_c < n_m
-    assert medium.report["total"]["min_sicn"] > 0.01
+    n_d = default.mesh.topology.index_map(3).size_global
+    assert n_c < n_d
+    assert default.report["total"]["min_sicn"] > 0.01
 
 
 def test_fibre_field(coarse):

@@ -94,7 +94,7 @@ def test_resume_refusals_fail_at_once(tmp_path_factory, capsys):
         (out / "status.json").write_text('{"state": "interrupted"}')
     COMM.Barrier()
     # Another mesh level than the interrupted run's: refused before meshing.
-    assert run_simulation("night-rest", None, "default", str(out), False, COMM, resume=True) == 2
+    assert run_simulation("night-rest", None, "coarse", str(out), False, COMM, resume=True) == 2
     if COMM.rank == 0:
         err = capsys.readouterr().err
         assert "checkpoint.npz does not exist" in err
@@ -369,6 +369,11 @@ def test_checkpoint_roundtrip(tmp_path_factory):
         ckpt.read(folder, m, "xyz", COMM)  # type: ignore[arg-type]
     with pytest.raises(ckpt.CheckpointError, match="no checkpoint"):
         ckpt.read(str(Path(folder) / "none"), m, "abc", COMM)  # type: ignore[arg-type]
+    if COMM.rank == 0:  # a foreign or cut-off file: named, not a KeyError
+        np.savez(Path(folder) / ckpt.FILE, t=1.0)
+    COMM.Barrier()
+    with pytest.raises(ckpt.CheckpointError, match="incomplete: it has no dt, keys, mesh_hash"):
+        ckpt.read(folder, m, "abc", COMM)  # type: ignore[arg-type]
 
 
 def test_sensitivity_factors_scale_the_fascicle_constants():

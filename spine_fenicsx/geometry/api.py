@@ -109,7 +109,7 @@ def build_spine_mesh(level: str | float = "default", params: GeometryParams | st
     """Build, tag and mesh the L3-S1 geometry and return it as a distributed dolfinx mesh.
 
     Args:
-        level: mesh level name (``coarse``, ``medium``, ``default``, ``fine``) or a size factor.
+        level: mesh level name (``coarse``, ``default``, ``fine``, ``finer``, ``finest``) or a size factor.
         params: parameters, a TOML path, or None for ``meshes/l3s1.toml``.
         comm: MPI communicator; gmsh runs on its rank 0.
         msh_path: if given, rank 0 also writes the gmsh mesh (.msh) there.

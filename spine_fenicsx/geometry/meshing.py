@@ -35,12 +35,10 @@ class GmshMesh:
 def element_sizes(p: GeometryParams, sf: float) -> dict[str, float]:
     """Target element size (mm) of every tissue kind at size factor ``sf``."""
     m = p.mesh
-    cap = m.thin_layer_cap
     return {
-        "NP": m.nucleus * sf, "AF": m.annulus * sf, "CEP": min(m.cep * sf, cap),
-        "cortical": min(m.cortical * sf, cap), "endplate": min(m.endplate * sf, cap),
-        "cancellous": m.cancellous * sf, "posterior": m.posterior * sf, "S1_bone": m.sacrum * sf,
-        "cartilage": min(m.cartilage * sf, cap),
+        "NP": m.nucleus * sf, "AF": m.annulus * sf, "CEP": m.cep * sf, "cortical": m.cortical * sf,
+        "endplate": m.endplate * sf, "cancellous": m.cancellous * sf,
+        "posterior": m.posterior * sf, "S1_bone": m.sacrum * sf, "cartilage": m.cartilage * sf,
     }
 
 

@@ -17,9 +17,12 @@ from typing import Any
 VERTEBRAE: tuple[str, ...] = ("L3", "L4", "L5")
 DISCS: tuple[str, ...] = ("L3L4", "L4L5", "L5S1")
 JOINTS: tuple[str, ...] = DISCS
-#: Size factors of the named mesh levels; smaller factor = smaller elements (levels nest).
-MESH_LEVELS: dict[str, float] = {"coarse": 2.0, "medium": 1.4, "default": 1.0, "fine": 0.6,
-                                 "finer": 0.45}
+#: Size factors of the named mesh levels; smaller factor = smaller elements. Every element size
+#: scales with the factor (no caps), so the levels are geometrically similar refinements with a
+#: constant ratio r = sqrt(2) in target element size. The realised ratio of (V/N)^(1/3) is
+#: smaller (about 1.2), because the sub-millimetre layers are one element thick at every level.
+MESH_LEVELS: dict[str, float] = {"coarse": 2 ** 0.5, "default": 1.0, "fine": 2 ** -0.5,
+                                 "finer": 0.5, "finest": 2 ** -1.5}
 
 # Shipped as package data (meshes/l3s1.toml in the source tree is a link to it).
 DEFAULT_TOML = Path(__file__).resolve().parents[1] / "data" / "l3s1.toml"
@@ -136,18 +139,17 @@ class Fibres:
 
 @dataclass(frozen=True)
 class MeshSizes:
-    """Characteristic element sizes at size_factor 1 (mm) and thin-layer caps."""
+    """Characteristic element sizes at size_factor 1, the level ``default`` (mm)."""
 
-    nucleus: float = field(default=3.0, metadata=_rng(0.2, 20))
-    annulus: float = field(default=3.0, metadata=_rng(0.2, 20))
-    cep: float = field(default=2.5, metadata=_rng(0.2, 20))
-    cortical: float = field(default=3.5, metadata=_rng(0.2, 20))
-    endplate: float = field(default=3.0, metadata=_rng(0.2, 20))
-    cancellous: float = field(default=6.0, metadata=_rng(0.2, 30))
-    posterior: float = field(default=4.5, metadata=_rng(0.2, 30))
-    sacrum: float = field(default=7.0, metadata=_rng(0.2, 30))
-    cartilage: float = field(default=2.0, metadata=_rng(0.2, 20))
-    thin_layer_cap: float = field(default=5.0, metadata=_rng(1, 20))
+    nucleus: float = field(default=6.0, metadata=_rng(0.2, 20))
+    annulus: float = field(default=6.0, metadata=_rng(0.2, 20))
+    cep: float = field(default=5.0, metadata=_rng(0.2, 20))
+    cortical: float = field(default=5.0, metadata=_rng(0.2, 20))
+    endplate: float = field(default=5.0, metadata=_rng(0.2, 20))
+    cancellous: float = field(default=14.0, metadata=_rng(0.2, 30))
+    posterior: float = field(default=11.0, metadata=_rng(0.2, 30))
+    sacrum: float = field(default=16.0, metadata=_rng(0.2, 30))
+    cartilage: float = field(default=5.0, metadata=_rng(0.2, 20))
 
 
 @dataclass(frozen=True)

@@ -136,7 +136,7 @@ class ProtocolConfig:
 class MeshConfig:
     """Mesh level of the geometry (``spine_fenicsx.geometry.MESH_LEVELS``) or a size factor."""
 
-    level: str = param("coarse", choices=tuple(MESH_LEVELS))
+    level: str = param("default", choices=tuple(MESH_LEVELS))
     size_factor: float = param(0.0, ge=0, le=10, doc="overrides the level when > 0")
 
     def spec(self) -> str | float:
@@ -244,7 +244,7 @@ def preallocate(A: PETSc.Mat, blocks: list[np.ndarray], form: Any, bcs: list) ->
     """Re-preallocate the Jacobian for the form's pattern plus dense blocks of discrete terms.
 
     Without it every new entry of a line element or contact pair outside the form's sparsity
-    reallocates the whole PETSc matrix (minutes per Jacobian on the coarse spine mesh). The
+    reallocates the whole PETSc matrix (minutes per Jacobian on the default spine mesh). The
     counts are upper bounds (duplicates counted twice); the structure is fixed by the first
     assembly and kept.
     """

@@ -127,6 +127,13 @@ def read(folder: str | Path, model: PoroModel, mesh_hash: str, comm: MPI.Comm) -
             data = {k: z[k] for k in z.files}
     data = comm.bcast(data, root=0)
     assert data is not None
+    missing = sorted({"mesh_hash", "keys", "values", "t", "step", "dt"} - set(data))
+    if missing:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is incomplete: it has no {', '.join(missing)} (it was not "
+            "written by spine_fenicsx, or the write was cut off); start the run again without "
+            "--resume"
+        )
     if str(data["mesh_hash"]) != mesh_hash:
         raise CheckpointError(
             f"checkpoint {str(path)!r} was written on a different mesh (hash "

@@ -4,9 +4,10 @@
 [--out DIR] [--quick] [--group-size N] [--set PATH=VALUE ...]``
 
 The levels are geometrically similar meshes of one geometry (the size factors of
-``disc_mesh.MESH_LEVELS``); the representative cell size of each is h = (V/N)^(1/3) from its actual
-cell count N and volume V (Celik et al. 2008), so the refinement ratios are those of the meshes
-actually built, not of the nominal size factors. Each consecutive triple of levels is analysed with
+``disc_mesh.MESH_LEVELS`` for the isolated disc, ``geometry.MESH_LEVELS`` for the spine: every
+element size scales with the factor); the representative cell size of each is h = (V/N)^(1/3)
+from its actual cell count N and volume V (Celik et al. 2008), so the refinement ratios are those
+of the meshes actually built, not of the nominal size factors. Each consecutive triple of levels is analysed with
 :func:`spine_fenicsx.studies.richardson.grid_convergence` (observed order, Richardson
 extrapolation, GCI with Fs = 1.25; oscillation and divergence are reported as "not in asymptotic
 range"). The finest triple is the headline result.
