@@ -5,9 +5,9 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 echo "== ruff"; .venv/bin/ruff check spine_fenicsx forms tests benchmarks
 echo "== mypy"; .venv/bin/mypy spine_fenicsx
-# The four shortened spine protocols (marked slow: 16 min serially, 11 min on 2 ranks on this
-# 2-core machine) run in the 2-rank pass only, to keep the suite near 25 min; they pass serially
-# too: `.venv/bin/python -m pytest -m slow tests`.
+# The shortened spine protocols and the R5/R6/R9 spine runs (marked slow: 8.5 min on 2 ranks on
+# this 2-core machine, on the coarse spine mesh) run in the 2-rank pass only, to keep the suite
+# short; serially: `.venv/bin/python -m pytest -m slow tests`.
 echo "== pytest (serial)"; .venv/bin/python -m pytest -p no:cacheprovider -q -m "not slow" tests
 echo "== pytest (mpirun -n 2)"
-.venv/bin/mpirun -n 2 .venv/bin/python -m pytest -p no:cacheprovider -q -x tests
+.venv/bin/mpirun -n 2 .venv/bin/python -m pytest -p no:cacheprovider -q -x --durations=15 tests

@@ -1,7 +1,7 @@
 """The spine driver: fast input checks, the dead point force, and shortened runs of the protocols.
 
-The protocol runs share one coarse mesh (built once per module) and take several minutes on the
-coarse level (about 15 s per Newton iteration serially for 149k dofs): they are marked ``slow``.
+The protocol runs share one mesh of the level ``coarse`` (19.8k cells, 97k dofs; built once per
+module) and take 8.5 min together on 2 ranks: they are marked ``slow``.
 """
 
 import json
