@@ -150,6 +150,7 @@ class PoroModel:
         self.contributions: list[DiscreteContribution] = []
         self._bc_functions: list[tuple[dolfinx.fem.Function, Callable[[float], float]]] = []
         self.problem: SNESProblem | None = None
+        self._released = False
         self._residual_form: Any = None
         self._fix_dry_pressure()
 
@@ -359,10 +360,26 @@ class PoroModel:
 
     def solve_step(self) -> SolveRecord:
         """One backward-Euler step from ``w_n`` to ``w`` (time already set)."""
+        if self._released:
+            raise RuntimeError("this model's solver was released at the end of its run "
+                               "(PoroModel.release); create a new simulation to solve again")
         if self.problem is None:
             self.build()
         assert self.problem is not None
         return self.problem.solve()
+
+    def release(self) -> None:
+        """Free the SNES, matrix and vectors (collective); the fields w, w_n stay usable.
+
+        The drivers call it at the end of a run: without it every run left its PETSc objects (and
+        MUMPS's factor) behind in a process that runs several (``refine``, ``sweep``, the
+        benchmarks): the peak memory of one process grew by about 1 GB per rank per spine run on
+        the default mesh (0.6 GB on coarse).
+        """
+        if self.problem is not None:
+            self.problem.destroy()
+            self.problem = None
+            self._released = True
 
     def commit(self) -> None:
         """Accept the current state: w_n <- w."""

@@ -138,3 +138,12 @@ def test_mesh_has_shared_facet_ghosts(world_run):
         dolfinx.fem.assemble_scalar(dolfinx.fem.form(1.0 * dS)), op=MPI.SUM
     )
     assert area > 0
+
+
+def test_run_releases_its_solver(world_run):
+    """The PETSc objects are freed at the end of a run; a later solve says so instead of crashing."""
+    sim, _ = world_run
+    assert sim.model.problem is None
+    assert sim.model.w.x.array.size > 0  # the state stays readable
+    with pytest.raises(RuntimeError, match="released at the end of its run"):
+        sim.model.solve_step()

@@ -313,6 +313,7 @@ class IsolatedDisc:
             ),
         )
         result = stepper.run(0.0, self.t_end, milestones=[self.t_load, self.t_ramp_end])
+        self.model.release()  # free PETSc/MUMPS memory before plots, renders, the next run
         hist.close()
         if writer is not None:
             writer.close()

@@ -806,6 +806,7 @@ class SpineSimulation:
             stepper.dt = min(cfg.time.dt_initial, self.restart.dt)
         marks = [m for m in (sp.t_load, sp.t_ramp_end) if t0 < m < sp.t_end]
         result = stepper.run(t0, sp.t_end, milestones=marks)
+        md.release()  # free PETSc/MUMPS memory before plots, renders, the next run
         if resumed is not None:
             # Steps and Newton counts of the whole run, not only of this invocation.
             done = [_row_step(r) for r in hist.rows if 1 <= r["step"] <= resumed.step]
