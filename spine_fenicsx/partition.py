@@ -5,8 +5,8 @@ CEP-bone interfaces that gives the disc height, need the cells on both sides of 
 the rank that owns the facet: dolfinx refuses them otherwise ("Cannot compute interior facet
 integral over interprocess facet"). Every mesh of this package is therefore created with
 ``GhostMode.shared_facet``. Whether the default ghost mode works depends on where the
-partitioner happens to cut: the coarse spine mesh happened to pass on 2 ranks, the medium one did
-not.
+partitioner happens to cut: on 2 ranks the 30.8k-cell spine mesh (now the level ``default``)
+happened to pass, a 38k-cell one (size factor 1.4 of the earlier sizes) did not.
 """
 
 from __future__ import annotations
