@@ -20,7 +20,8 @@ JOINTS: tuple[str, ...] = DISCS
 #: Size factors of the named mesh levels; smaller factor = smaller elements. Every element size
 #: scales with the factor (no caps), so the levels are geometrically similar refinements with a
 #: constant ratio r = sqrt(2) in target element size. The realised ratio of (V/N)^(1/3) is
-#: smaller (about 1.2), because the sub-millimetre layers are one element thick at every level.
+#: smaller (about 1.2): the 0.6-1 mm layers are thinner than their element size at every level,
+#: so their flat cells grow in number like h^-2, not h^-3.
 MESH_LEVELS: dict[str, float] = {"coarse": 2 ** 0.5, "default": 1.0, "fine": 2 ** -0.5,
                                  "finer": 0.5, "finest": 2 ** -1.5}
 
