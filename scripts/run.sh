@@ -6,7 +6,9 @@
 # night-rest state, results/rom/rom.md + rom.png).
 #
 # Run folders are results/<simulation>. A completed run is not redone; an interrupted one (exit
-# code 3, or killed after a checkpoint) is resumed, so running this script again continues.
+# code 3, 130 or 143, or killed after a checkpoint) is resumed, so running this script again
+# continues; a run that left no checkpoint is moved aside (--overwrite: results/<sim>.old-<time>)
+# and started again.
 # With arguments, it runs `spine-fenicsx run ARGS...` instead, e.g.
 #   bash scripts/run.sh isolated-disc --quick
 #   bash scripts/run.sh standing --mesh fine --out results/standing-fine
@@ -36,11 +38,12 @@ for sim in standing night-rest standing-after-rest standing-no-muscles; do
       if [ -f "$out/checkpoint.npz" ]; then
         echo "== $sim: resuming $out"; "${spine[@]}" run "$sim" --out "$out" --resume
       else
-        echo "== $sim: restarting $out (no checkpoint)"; "${spine[@]}" run "$sim" --out "$out"
+        echo "== $sim: restarting $out (no checkpoint; the old folder is moved aside)"
+        "${spine[@]}" run "$sim" --out "$out" --overwrite
       fi ;;
   esac
 done
 echo "== report"
 "${spine[@]}" report --results results --out results/report
 echo "== rom (range of motion of the passive spine; completed load cases are not redone)"
-"${spine[@]}" run rom --out results/rom
+"${spine[@]}" run rom --out results/rom --resume

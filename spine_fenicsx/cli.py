@@ -9,107 +9,100 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from typing import Any
 
-SIMULATIONS = (
-    "isolated-disc",
-    "standing",
-    "standing-no-muscles",
-    "night-rest",
-    "standing-after-rest",
-    "rom",
+from spine_fenicsx import exitcodes
+from spine_fenicsx.petsc_args import check_options, forget, init_petsc, split_petsc
+from spine_fenicsx.simulations.registry import ISOLATED_DISC, ROM, SIMULATIONS
+
+#: Shown when FEniCSx (dolfinx, petsc4py) is missing.
+INSTALL_HINT = (
+    "FEniCSx is not installed in this environment: set up the project's venv with "
+    "`bash scripts/setup.sh` (it installs the `fenicsx` extra), or `pip install -e '.[fenicsx]'`"
 )
+#: The ids ``verify --only`` accepts.
+VERIFY_IDS = ("B1", "B2", "B3", "B5", "B6", "B6t", "R10", "B7", "B9")
 
 
-def _split_petsc(argv: list[str]) -> tuple[list[str], list[str]]:
-    """Separate PETSc options (single-dash words after the first one that starts with -<word>_)."""
-    ours, petsc = [], []
-    i = 0
-    while i < len(argv):
-        a = argv[i]
-        if a.startswith("-") and not a.startswith("--") and len(a) > 2 and "_" in a:
-            petsc.append(a)
-            if i + 1 < len(argv) and not argv[i + 1].startswith("-"):
-                petsc.append(argv[i + 1])
-                i += 1
-        else:
-            ours.append(a)
-        i += 1
-    return ours, petsc
+def _err(comm_rank: int, msg: str) -> None:
+    if comm_rank == 0:
+        print(msg, file=sys.stderr, flush=True)
 
 
-def _init_petsc(petsc_args: list[str]) -> None:
-    import petsc4py
-
-    from spine_fenicsx import _compat  # noqa: F401
-
-    petsc4py.init([sys.argv[0], *petsc_args])
+def _missing_fenicsx(e: ImportError) -> bool:
+    name = (getattr(e, "name", "") or "").split(".")[0]
+    return name in ("dolfinx", "petsc4py", "basix", "ffcx", "ufl", "gmsh", "mpi4py")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Run a simulation."""
     from mpi4py import MPI
 
-    from spine_fenicsx.config import ConfigError
-    from spine_fenicsx.simulations.isolated_disc import IsolatedDisc, load_config
-
     comm = MPI.COMM_WORLD
-    if args.case and args.simulation != "rom":
-        if comm.rank == 0:
-            print(f"spine-fenicsx run {args.simulation}: --case is for the rom benchmark",
-                  file=sys.stderr)
+    if args.case and args.simulation != ROM:
+        _err(comm.rank, f"spine-fenicsx run {args.simulation}: --case is for the rom benchmark")
         return 2
-    if args.simulation == "rom":
-        if args.resume or args.max_steps is not None or args.max_wall_time is not None:
-            if comm.rank == 0:
-                print("spine-fenicsx run rom: --resume/--max-steps/--max-wall-time are not "
-                      "available for rom; rerun it: completed cases are skipped",
-                      file=sys.stderr)
-            return 2
-        from spine_fenicsx.simulations.rom import run_rom
-
-        return int(run_rom(args.config, args.mesh, args.out, args.quick, comm, args.case))
-    if args.simulation != "isolated-disc":
-        try:
-            from spine_fenicsx.simulations.spine import run_simulation
-        except ImportError as e:
-            if comm.rank == 0:
-                print(
-                    f"spine-fenicsx run: the spine simulations are not available: {e}",
-                    file=sys.stderr,
-                )
-            return 2
-        return int(
-            run_simulation(args.simulation, args.config, args.mesh, args.out, args.quick, comm,
-                           resume=args.resume, max_steps=args.max_steps,
-                           max_wall_time=args.max_wall_time)
-        )
-    if args.resume:
-        if comm.rank == 0:
-            print("spine-fenicsx run: --resume is available for the spine simulations (the "
-                  "isolated disc takes minutes: rerun it)", file=sys.stderr)
+    if args.petsc_error:
+        _err(comm.rank, f"spine-fenicsx run {args.simulation}: {args.petsc_error}")
         return 2
-    overrides: dict = {}
-    if args.mesh:
-        overrides["mesh"] = {"level": args.mesh}
-    if args.out:
-        overrides["output"] = {"directory": args.out}
-    if args.quick:
-        overrides["protocol"] = {"swelling_time": 1800.0, "hold_time": 300.0}
-    for key in ("max_steps", "max_wall_time"):
-        if getattr(args, key) is not None:
-            overrides.setdefault("time", {})[key] = getattr(args, key)
+    if args.dry_run:
+        return dry_run(args, comm.rank)
     try:
-        cfg = load_config(args.config, overrides)
+        if args.simulation == ROM:
+            if args.max_steps is not None or args.max_wall_time is not None:
+                _err(comm.rank, "spine-fenicsx run rom: --max-steps/--max-wall-time are not "
+                     "available for rom; --resume continues an interrupted set of cases")
+                return 2
+            from spine_fenicsx.simulations.rom import run_rom
+
+            return int(run_rom(args.config, args.mesh, args.out, args.quick, comm, args.case,
+                               resume=args.resume, overwrite=args.overwrite))
+        if args.simulation != ISOLATED_DISC:
+            from spine_fenicsx.simulations.spine import run_simulation
+
+            return int(
+                run_simulation(args.simulation, args.config, args.mesh, args.out, args.quick,
+                               comm, resume=args.resume, max_steps=args.max_steps,
+                               max_wall_time=args.max_wall_time, overwrite=args.overwrite)
+            )
+        from spine_fenicsx.simulations.isolated_disc import run_isolated_disc
+
+        return int(run_isolated_disc(args, comm))
+    except ImportError as e:
+        if _missing_fenicsx(e):
+            _err(comm.rank, f"spine-fenicsx run {args.simulation}: {e}. {INSTALL_HINT}")
+            return 2
+        raise
+
+
+def dry_run(args: argparse.Namespace, rank: int = 0) -> int:
+    """``run --dry-run``: validate the configuration and print it resolved, without meshing."""
+    from spine_fenicsx.config import ConfigError, dumps_toml, to_dict
+
+    cfg: Any
+    try:
+        if args.simulation == ISOLATED_DISC:
+            from spine_fenicsx.simulations.isolated_disc import disc_overrides, load_config
+
+            cfg = load_config(args.config, disc_overrides(args))
+        else:
+            from spine_fenicsx.simulations.spine import resolve_config
+
+            cfg = resolve_config(args.simulation, args.config, args.mesh, args.out, args.quick,
+                                 args.max_steps, args.max_wall_time)
     except ConfigError as e:
-        if comm.rank == 0:
-            print(f"spine-fenicsx run: configuration error: {e}", file=sys.stderr)
+        _err(rank, f"spine-fenicsx run {args.simulation}: {e}")
         return 2
-    sim = IsolatedDisc(cfg, comm)
-    result = sim.run()
-    if comm.rank == 0:
-        s = sim.folder.path / "summary.json"
-        print(f"summary: {s}")
-    return 0 if result.completed else 1
+    except ImportError as e:
+        if _missing_fenicsx(e):
+            _err(rank, f"spine-fenicsx run {args.simulation}: {e}. {INSTALL_HINT}")
+            return 2
+        raise
+    if rank == 0:
+        print(f"# spine-fenicsx run {args.simulation}: resolved configuration (valid; "
+              "--dry-run: nothing was meshed or run)")
+        print(dumps_toml(to_dict(cfg)), end="")
+    return 0
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
@@ -121,6 +114,11 @@ def cmd_verify(args: argparse.Namespace) -> int:
     from spine_fenicsx.verification.report import write_report
 
     comm = MPI.COMM_WORLD
+    unknown = sorted(set(args.only or ()) - set(VERIFY_IDS))
+    if unknown:
+        _err(comm.rank, f"spine-fenicsx verify --only: unknown benchmark id(s) "
+             f"{', '.join(unknown)}; allowed: {', '.join(VERIFY_IDS)}")
+        return 2
     folder = RunFolder(args.out, comm)
     folder.write_provenance(command="verify")
     runs = [
@@ -137,7 +135,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
     ]
     results = []
     for key, fn in runs:
-        if args.only and key.split()[0].split("/")[0] not in args.only:
+        if args.only and not set(key.split()[0].split("/")) & set(args.only):
             continue
         t0 = time.perf_counter()
         b = fn()
@@ -176,27 +174,42 @@ def cmd_mesh(argv: list[str]) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser."""
+    from spine_fenicsx import __version__
+
     p = argparse.ArgumentParser(
         prog="spine-fenicsx",
         description="Lumbar spine L3-S1 FE model with stretch-activated fascicles and "
         "osmo-poro-hyperelastic discs (FEniCSx). Units: mm, N, MPa, s.",
+        epilog=EXIT_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    p.add_argument("--version", action="version", version=f"spine-fenicsx {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run a simulation")
-    r.add_argument("simulation", nargs="?", default="isolated-disc", choices=SIMULATIONS)
-    r.add_argument("--config", help="TOML configuration file (see spine_fenicsx/configs)")
-    r.add_argument("--mesh", help="mesh level (spine: coarse, default, fine, finer, finest; isolated disc: coarse, default, fine, finer)")
-    r.add_argument("--out", help="output folder (default from the config)")
+    r = sub.add_parser(
+        "run", help="run a simulation",
+        description="Run a simulation into a run folder (--out). A non-empty folder is refused "
+        "unless --resume or --overwrite is given; a live run's folder is locked (run.lock). "
+        "Ctrl-C / SIGTERM stop after the current step with a checkpoint (again: abort at once); "
+        "--resume continues.",
+        epilog=EXIT_HELP, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    r.add_argument("simulation", nargs="?", default=ISOLATED_DISC, choices=SIMULATIONS)
+    r.add_argument("--config", help="TOML file: overrides only the fields it names, over the "
+                   "packaged protocol of the simulation (spine_fenicsx/configs)")
+    r.add_argument("--mesh", help="mesh level (spine: coarse, default, fine, finer, finest; "
+                   "isolated disc: coarse, default, fine, finer) or a size factor in [0.1, 5]")
+    r.add_argument("--out", help="run folder (default from the config)")
     r.add_argument(
         "--quick",
         action="store_true",
         help="shortened protocol (30 min swelling, 5 min hold) for a smoke run",
     )
-    r.add_argument(
-        "--resume",
-        action="store_true",
-        help="continue the interrupted run in --out from its checkpoint (spine simulations)",
-    )
+    r.add_argument("--resume", action="store_true",
+                   help="continue the interrupted run in --out from its checkpoint")
+    r.add_argument("--overwrite", action="store_true",
+                   help="move a non-empty --out aside (to DIR.old-<timestamp>) and start anew")
+    r.add_argument("--dry-run", action="store_true",
+                   help="validate the configuration and print it resolved; mesh nothing")
     r.add_argument("--max-steps", type=int, default=None,
                    help="stop after N steps, resumably (time.max_steps)")
     r.add_argument("--max-wall-time", type=float, default=None,
@@ -207,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
     v = sub.add_parser("verify", help="run the analytical benchmarks and write a report")
     v.add_argument("--out", default="results/verify", help="report folder")
-    v.add_argument("--only", nargs="*", help="benchmark ids to run (B1 B2 ...)")
+    v.add_argument("--only", nargs="*", help=f"benchmark ids to run ({' '.join(VERIFY_IDS)})")
     v.set_defaults(func=cmd_verify)
     sub.add_parser(
         "mesh", help="build the L3-S1 mesh (options: spine-fenicsx mesh --help)", add_help=False
@@ -231,22 +244,36 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: The exit codes as ``--help`` shows them.
+EXIT_HELP = exitcodes.help_text()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == "mesh":
-        return cmd_mesh(argv[1:])
-    if argv and argv[0] == "rom-report":
-        return _delegate("spine_fenicsx.simulations.rom", "rom_report_command", argv[1:])
-    if argv and argv[0] == "report":
-        return _delegate("spine_fenicsx.simulations.spine_report", "report_command", argv[1:])
-    if argv and argv[0] in ("refine", "sweep"):
-        ours, petsc = _split_petsc(argv[1:])
-        _init_petsc(petsc)
-        return _delegate("spine_fenicsx.studies." + argv[0], f"{argv[0]}_command", ours)
-    ours, petsc = _split_petsc(argv)
-    args = build_parser().parse_args(ours)
-    _init_petsc(petsc)
+    try:
+        if argv and argv[0] == "mesh":
+            return cmd_mesh(argv[1:])
+        if argv and argv[0] == "rom-report":
+            return _delegate("spine_fenicsx.simulations.rom", "rom_report_command", argv[1:])
+        if argv and argv[0] == "report":
+            return _delegate("spine_fenicsx.simulations.spine_report", "report_command",
+                             argv[1:])
+        if argv and argv[0] in ("refine", "sweep"):
+            ours, petsc = split_petsc(argv[1:])
+            init_petsc(petsc)
+            return _delegate("spine_fenicsx.studies." + argv[0], f"{argv[0]}_command", ours)
+        ours, petsc = split_petsc(argv)
+        args = build_parser().parse_args(ours)
+        init_petsc(petsc)
+        args.petsc_error = check_options(petsc) if petsc else ""
+        if args.petsc_error:
+            forget(petsc)
+    except ImportError as e:
+        if _missing_fenicsx(e):
+            print(f"spine-fenicsx: {e}. {INSTALL_HINT}", file=sys.stderr, flush=True)
+            return 2
+        raise
     return int(args.func(args))
 
 

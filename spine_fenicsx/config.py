@@ -140,7 +140,14 @@ def from_dict(cls: type[T], data: dict, prefix: str = "") -> T:
     for name, f in fields.items():
         full = f"{prefix}.{name}" if prefix else name
         if name in data:
-            value = _coerce(full, data[name], hints[name])
+            raw = data[name]
+            if (isinstance(raw, dict) and dataclasses.is_dataclass(hints[name])
+                    and f.default_factory is not dataclasses.MISSING):
+                # A partial table overrides only the keys it names, over this field's own
+                # default (e.g. the isolated disc's [time] dt_initial = 5 s), not over the
+                # section class's defaults.
+                raw = merge(to_dict(f.default_factory()), raw)
+            value = _coerce(full, raw, hints[name])
             check_range(full, value, dict(f.metadata))
             kwargs[name] = value
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:

@@ -65,8 +65,11 @@ class RunResult:
     steps: list[StepInfo] = field(default_factory=list)
     rejected: int = 0
     message: str = ""
-    #: Stopped on purpose (``time.max_steps`` or ``time.max_wall_time``): the run can be resumed.
+    #: Stopped on purpose (``time.max_steps``, ``time.max_wall_time`` or a signal): the run can
+    #: be resumed.
     interrupted: bool = False
+    #: The signal (SIGINT, SIGTERM) that interrupted the run, or 0.
+    signal: int = 0
 
     @property
     def newton_iterations(self) -> int:
@@ -101,6 +104,7 @@ class AdaptiveStepper:
         log: Callable[[str], None] | None = None,
         phase_of: Callable[[float], str] | None = None,
         dt_max_of: Callable[[float], float] | None = None,
+        stop_check: Callable[[], int] | None = None,
     ) -> None:
         self.model = model
         self.cfg = cfg
@@ -108,8 +112,24 @@ class AdaptiveStepper:
         self.log = log or (lambda _s: None)
         self.phase_of = phase_of or (lambda _t: "")
         self.dt_max_of = dt_max_of or (lambda _t: cfg.dt_max)
+        #: Collective: a signal number when the run must stop now (after a step), else 0.
+        self.stop_check = stop_check
         self.dt = cfg.dt_initial
         self.index = 0
+
+    def _signalled(self, result: RunResult, t: float) -> bool:
+        """Record a stop requested by a signal (collective check); True if there is one."""
+        import signal as _signal
+
+        sig = self.stop_check() if self.stop_check is not None else 0
+        if not sig:
+            return False
+        result.interrupted = True
+        result.signal = sig
+        result.message = (f"interrupted at t = {t:.6g} s by {_signal.Signals(sig).name} "
+                          "(after the last accepted step)")
+        self.log(result.message)
+        return True
 
     def _interrupt(self, steps: int, wall: float) -> str:
         """Why to stop now on purpose (``max_steps``/``max_wall_time``), or ''."""
@@ -170,6 +190,8 @@ class AdaptiveStepper:
                 info.next_dt = self.dt
                 if self.on_step is not None:
                     self.on_step(info)
+                if t < t_end - eps and self._signalled(result, t):
+                    return result
                 why_stop = self._interrupt(len(result.steps), time.perf_counter() - wall0)
                 if why_stop and t < t_end - eps:
                     result.interrupted = True
@@ -184,6 +206,8 @@ class AdaptiveStepper:
             retries += 1
             self.dt = dt * cfg.cut
             self.log(f"  step to t = {t_new:.6g} s rejected ({why}); dt -> {self.dt:.4g} s")
+            if self._signalled(result, t):
+                return result
             if self.dt < cfg.dt_min or retries > cfg.max_retries:
                 result.message = (
                     f"stopped at t = {t:.6g} s: the step to t = {t_new:.6g} s failed ({why}) and "

@@ -9,17 +9,21 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from spine_fenicsx.geometry.params import MESH_LEVELS
+from spine_fenicsx.geometry.params import MESH_LEVELS, SIZE_FACTOR_RANGE, size_factor
 
 
 def _level(text: str) -> str | float:
     if text in MESH_LEVELS:
         return text
+    lo, hi = SIZE_FACTOR_RANGE
     try:
-        return float(text)
+        sf = float(text)
+        size_factor(sf)  # the one range shared with the config (mesh.size_factor)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(
-            f"--level must be one of {sorted(MESH_LEVELS)} or a size factor, got {text!r}") from exc
+            f"--level must be one of {', '.join(MESH_LEVELS)} or a size factor in "
+            f"[{lo:g}, {hi:g}], got {text!r}") from exc
+    return sf
 
 
 def parser() -> argparse.ArgumentParser:
@@ -60,13 +64,24 @@ def write_tables(sm: object, outdir: Path, stem: str) -> list[Path]:
 
 def mesh_command(argv: list[str] | None = None) -> int:
     """Run ``spine-fenicsx mesh``; returns the exit code (0 on success)."""
+    import sys
+    import tomllib
+
     from dolfinx.io import XDMFFile
 
     from spine_fenicsx.geometry.api import build_spine_mesh
+    from spine_fenicsx.geometry.params import load_params
     from spine_fenicsx.geometry.report import write_report
 
     args = parser().parse_args(argv)
     comm = MPI.COMM_WORLD
+    # The geometry file is checked before anything is written (no empty folder is left behind).
+    try:
+        load_params(args.params)
+    except (OSError, tomllib.TOMLDecodeError, ValueError, TypeError, KeyError) as e:
+        if comm.rank == 0:
+            print(f"spine-fenicsx mesh: --params {args.params}: {e}", file=sys.stderr, flush=True)
+        return 2
     lname = args.level if isinstance(args.level, str) else f"sf{args.level:g}"
     stem = args.stem or f"l3s1_{lname}"
     out: Path = args.out

@@ -25,6 +25,11 @@ JOINTS: tuple[str, ...] = DISCS
 MESH_LEVELS: dict[str, float] = {"coarse": 2 ** 0.5, "default": 1.0, "fine": 2 ** -0.5,
                                  "finer": 0.5, "finest": 2 ** -1.5}
 
+#: The one allowed range of a numeric mesh size factor (config ``mesh.size_factor``, ``run
+#: --mesh``, ``mesh --level``): below 0.1 the default geometry needs tens of millions of cells,
+#: above 5 its thin layers are no longer meshed through.
+SIZE_FACTOR_RANGE: tuple[float, float] = (0.1, 5.0)
+
 # Shipped as package data (meshes/l3s1.toml in the source tree is a link to it).
 DEFAULT_TOML = Path(__file__).resolve().parents[1] / "data" / "l3s1.toml"
 
@@ -251,8 +256,10 @@ def load_params(path: str | Path | None = None) -> GeometryParams:
 def size_factor(level: str | float) -> float:
     """Size factor for a named mesh level or a number (element sizes scale with it)."""
     if isinstance(level, int | float):
-        if not 0.1 <= float(level) <= 5.0:
-            raise ValueError(f"size_factor = {level} outside [0.1, 5.0]")
+        lo, hi = SIZE_FACTOR_RANGE
+        if not lo <= float(level) <= hi:
+            raise ValueError(f"mesh size factor = {level:g} is outside [{lo:g}, {hi:g}] (or give "
+                             f"a level name: {', '.join(MESH_LEVELS)})")
         return float(level)
     if level not in MESH_LEVELS:
         raise ValueError(f"mesh level {level!r} unknown; choose one of {sorted(MESH_LEVELS)}")

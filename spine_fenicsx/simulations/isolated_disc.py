@@ -48,9 +48,14 @@ from spine_fenicsx.materials import (  # noqa: E402
 )
 from spine_fenicsx.output import CSVHistory, FieldWriter, RunFolder, log0, mesh_hash  # noqa: E402
 from spine_fenicsx.poro import PoroModel, Region  # noqa: E402
-from spine_fenicsx.timestepping import AdaptiveStepper, RunResult, StepInfo  # noqa: E402
+from spine_fenicsx.simulations import driver as drv  # noqa: E402
+from spine_fenicsx.simulations import resume as rs  # noqa: E402
+from spine_fenicsx.simulations import spine_checkpoint as ckpt  # noqa: E402
+from spine_fenicsx.timestepping import RunResult, StepInfo  # noqa: E402
 
 _MATS = disc_materials()
+#: Config keys that may differ between an interrupted run and its resumption.
+RESUME_FREE = frozenset({"time.max_steps", "time.max_wall_time", "output.directory"})
 
 
 @dataclass(frozen=True)
@@ -95,6 +100,7 @@ class OutputConfig:
     xdmf: bool = param(True, doc="write the 3D fields every step")
     plots: bool = param(True)
     render: bool = param(True, doc="PNG render of the pressure field (needs pyvista)")
+    checkpoint: bool = param(True, doc="checkpoint.npz after every step (for --resume)")
     idp_radius: float = param(3.0, unit="mm", gt=0, doc="radius of the NP-centre average")
 
 
@@ -191,6 +197,7 @@ class IsolatedDisc:
         self.total_pressure_expr = md.hydrostatic_pressure_expr("nucleus_pulposus")
         self.dpi_expr = md.osmotic_pressure_expr("nucleus_pulposus")
         self.centre = [0.0, 0.0, 0.0]
+        self.mesh_hash = mesh_hash(self.disc.mesh)
 
     def force(self, t: float) -> float:
         """Compressive force (N) at time t: zero, linear ramp, hold."""
@@ -222,20 +229,52 @@ class IsolatedDisc:
             "fluid_volume_np_mm3": md.fluid_volume_change(["nucleus_pulposus"]),
         }
 
-    def run(self, out: str | Path | None = None) -> RunResult:
-        """Run the protocol, writing everything to the run folder as it goes."""
+    def schedule(self) -> drv.Schedule:
+        """Swelling, ramp and hold, with the ramp's own dt_max."""
+        cfg = self.cfg
+        return drv.Schedule(
+            t_start=0.0,
+            t_end=self.t_end,
+            milestones=[self.t_load, self.t_ramp_end],
+            phase_of=self.phase,
+            dt_max_of=drv.dt_max_schedule(
+                cfg.time.dt_max, [(self.t_load, self.t_ramp_end, cfg.protocol.dt_max_ramp)]
+            ),
+        )
+
+    def run(
+        self,
+        out: str | Path | None = None,
+        resume: bool = False,
+        signals: drv.StopSignals | None = None,
+    ) -> RunResult:
+        """Run the protocol, writing everything to the run folder as it goes.
+
+        Args:
+            out: the run folder (default ``output.directory``).
+            resume: continue the interrupted run in ``out`` from its checkpoint (same config).
+            signals: stop cleanly on SIGINT/SIGTERM (see :class:`~.driver.StopSignals`).
+        """
         cfg = self.cfg
         comm = self.comm
         folder = RunFolder(out or cfg.output.directory, comm)
+        self.folder = folder
+        resumed = None
+        if resume:
+            rs.check_resume_config(folder.path, cfg, comm, RESUME_FREE)
+            c = ckpt.read(folder.path, self.model, self.mesh_hash, comm)
+            resumed = drv.Resumed(c.t, c.step, c.dt)
+        suffix = f"-resume-{resumed.step}" if resumed else ""
         folder.write_config(cfg)
         folder.write_provenance(
+            filename=f"provenance{suffix}.json",
+            resumed_at_step=resumed.step if resumed else None,
             simulation="isolated-disc",
-            mesh_hash=mesh_hash(self.disc.mesh),
+            mesh_hash=self.mesh_hash,
             mesh_cells=self.disc.n_cells,
             dofs=self.dofs,
             petsc_options=self.model.problem.options if self.model.problem else {},
         )
-        folder.status("running")
         cols = [
             "step",
             "t_s",
@@ -253,10 +292,12 @@ class IsolatedDisc:
             "min_J",
             "wall_s",
         ]
-        hist = CSVHistory(folder.path / "history.csv", cols, comm)
+        hist = rs.open_history(folder.path / "history.csv", cols, comm, resumed)
         writer = None
         if cfg.output.xdmf:
-            writer = FieldWriter(folder.path / "fields.xdmf", self.disc.mesh, self.disc.cell_tags)
+            # A resumed run continues its XDMF series in a new file (fields-resume-<step>.xdmf).
+            writer = FieldWriter(folder.path / f"fields{suffix}.xdmf", self.disc.mesh,
+                                 self.disc.cell_tags)
             np_cells = self.disc.cell_tags.find(dm.NP)
             writer.add_cell_field("J", self.model.jacobian_expr())
             writer.add_cell_field("total_pressure_np", self.total_pressure_expr, np_cells)
@@ -267,12 +308,10 @@ class IsolatedDisc:
             f"{comm.size} rank(s), meshed in {self.mesh_time:.1f} s -> {folder.path}",
         )
         wall0 = time.perf_counter()
-        last = {"min_J": 1.0}
 
         def record(t: float, info: StepInfo | None) -> None:
             q = self.measure()
             chk = self.model.check_state()
-            last["min_J"] = chk.min_J
             row: dict[str, Any] = {
                 "step": info.index if info else 0,
                 "t_s": t,
@@ -297,45 +336,37 @@ class IsolatedDisc:
                     f"dH = {q['height_change_mm']:+.4f} mm",
                 )
 
-        # The row at t = 0 is the stress-free reference state, before the Donnan switch-on.
-        scale = float(self.model.osmotic_scale.value)
-        self.model.osmotic_scale.value = 0.0
-        record(0.0, None)
-        self.model.osmotic_scale.value = scale
-        stepper = AdaptiveStepper(
-            self.model,
-            cfg.time,
-            on_step=lambda s: record(s.t, s),
-            log=lambda m: log0(comm, m),
-            phase_of=self.phase,
-            dt_max_of=lambda t: (
-                cfg.protocol.dt_max_ramp
-                if self.t_load - 1e-9 <= t < self.t_ramp_end - 1e-9
-                else cfg.time.dt_max
-            ),
+        def initial_row() -> None:
+            # Row 0 is the stress-free reference state, before the Donnan switch-on.
+            scale = float(self.model.osmotic_scale.value)
+            self.model.osmotic_scale.value = 0.0
+            record(0.0, None)
+            self.model.osmotic_scale.value = scale
+
+        def checkpoint(info: StepInfo) -> None:
+            if cfg.output.checkpoint:
+                ckpt.write(folder.path, self.model, info.t, info.index, self.mesh_hash, comm,
+                           dt=info.next_dt)
+
+        result, wall = drv.run_loop(
+            comm=comm,
+            folder=folder,
+            model=self.model,
+            time_cfg=cfg.time,
+            schedule=self.schedule(),
+            record=record,
+            initial_row=initial_row,
+            checkpoint=checkpoint,
+            signals=signals,
+            resumed=resumed,
+            history_steps=lambda k: [drv.row_step(r) for r in hist.rows if 1 <= r["step"] <= k],
+            close=[hist, writer],
         )
-        result = stepper.run(0.0, self.t_end, milestones=[self.t_load, self.t_ramp_end])
-        self.model.release()  # free PETSc/MUMPS memory before plots, renders, the next run
-        hist.close()
-        if writer is not None:
-            writer.close()
-        wall = time.perf_counter() - wall0
+        self.result = result
+        self.history = hist
         summary = self._summary(hist, result, wall)
         folder.write_json("summary.json", summary)
-        if result.completed:
-            folder.status("completed", t_end=result.t_end, wall_s=wall)
-            log0(
-                comm,
-                f"completed in {wall:.1f} s: {len(result.steps)} steps, "
-                f"{result.newton_iterations} Newton iterations, {result.rejected} rejected",
-            )
-        else:
-            folder.status("stopped", t_end=result.t_end, reason=result.message, wall_s=wall)
-            log0(
-                comm,
-                f"STOPPED: {result.message}. Results up to t = {result.t_end:.6g} s are in "
-                f"{folder.path}",
-            )
+        drv.finish(comm, folder, result, wall)
         if cfg.output.plots and comm.rank == 0:
             from spine_fenicsx.plots import plot_isolated_disc
 
@@ -344,9 +375,6 @@ class IsolatedDisc:
             from spine_fenicsx.plots import render_pressure
 
             render_pressure(self.model, self.total_pressure_expr, self.disc, folder.path / "pressure.png")
-        self.result = result
-        self.history = hist
-        self.folder = folder
         return result
 
     def _summary(self, hist: CSVHistory, result: RunResult, wall: float) -> dict[str, Any]:
@@ -383,9 +411,72 @@ class IsolatedDisc:
         }
 
 
+def disc_overrides(args: Any) -> dict:
+    """The config overrides of the ``run isolated-disc`` options (--mesh, --out, --quick...)."""
+    from spine_fenicsx.config import ConfigError
+
+    overrides: dict = {}
+    if args.mesh:
+        try:
+            sf = float(args.mesh)
+        except ValueError:
+            overrides["mesh"] = {"level": args.mesh}
+        else:
+            if not sf > 0:
+                raise ConfigError(f"--mesh {args.mesh}: a size factor must be > 0 (or give a "
+                                  f"level: {', '.join(dm.MESH_LEVELS)})")
+            overrides["mesh"] = {"size_factor": sf}
+    if args.out:
+        overrides["output"] = {"directory": args.out}
+    if args.quick:
+        overrides["protocol"] = {"swelling_time": 1800.0, "hold_time": 300.0}
+    for key in ("max_steps", "max_wall_time"):
+        if getattr(args, key) is not None:
+            overrides.setdefault("time", {})[key] = getattr(args, key)
+    return overrides
+
+
+def run_isolated_disc(args: Any, comm: MPI.Comm = MPI.COMM_WORLD) -> int:
+    """``spine-fenicsx run isolated-disc``: the run folder rules, the signals; an exit code."""
+    import sys
+
+    from spine_fenicsx.config import ConfigError
+
+    def fail(e: Exception) -> int:
+        if comm.rank == 0:
+            print(f"spine-fenicsx run isolated-disc: {e}", file=sys.stderr, flush=True)
+        return drv.EXIT_INPUT
+
+    try:
+        cfg = load_config(args.config, disc_overrides(args))
+        folder = Path(cfg.output.directory)
+        if args.resume:
+            rs.require_resumable(folder, comm)
+            rs.check_resume_config(folder, cfg, comm, RESUME_FREE)
+            ckpt.check(folder, comm)
+        drv.open_run_folder(folder, comm, resume=args.resume, overwrite=args.overwrite)
+    except ConfigError as e:
+        return fail(e)
+    signals = drv.StopSignals(comm, folder)
+    try:
+        with signals.installed():
+            sim = IsolatedDisc(cfg, comm)
+            result = sim.run(resume=args.resume, signals=signals)
+    except ConfigError as e:
+        return fail(e)
+    except KeyboardInterrupt:
+        return drv.interrupted_in_setup(folder, comm, signals)
+    finally:
+        drv.release_lock(folder, comm)
+    if comm.rank == 0:
+        print(f"summary: {folder / 'summary.json'}", flush=True)
+    return drv.exit_code(result)
+
+
 def quick_overrides(swelling: float, hold: float) -> dict:
     """Overrides for a shortened protocol (tests, smoke runs)."""
     return {"protocol": {"swelling_time": swelling, "hold_time": hold}}
 
 
-__all__ = ["IsolatedDisc", "IsolatedDiscConfig", "load_config", "quick_overrides", "replace"]
+__all__ = ["IsolatedDisc", "IsolatedDiscConfig", "disc_overrides", "load_config", "quick_overrides",
+           "replace", "run_isolated_disc"]

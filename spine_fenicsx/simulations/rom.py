@@ -305,23 +305,31 @@ def run_rom(
     quick: bool,
     comm: Any,
     cases: list[str] | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
 ) -> int:
     """Run the load cases (each into ``<out>/<case>``), then write the ROM report.
 
-    A case whose folder holds a completed run with the same configuration is not run again.
-    Returns 0 when every case completed, 1 when a solve stopped, 2 on bad input.
+    A non-empty ``out`` is refused unless ``resume`` (completed cases of the same configuration
+    are skipped, an interrupted case continues from its checkpoint) or ``overwrite`` (the old
+    folder is moved aside). Returns an exit code of
+    :data:`~spine_fenicsx.simulations.driver.EXIT_CODES`.
     """
     import sys
 
     from spine_fenicsx.config import ConfigError, load_toml, merge
     from spine_fenicsx.geometry import build_spine_mesh
     from spine_fenicsx.output import log0
+    from spine_fenicsx.simulations import driver as drv
+    from spine_fenicsx.simulations import resume as rs
     from spine_fenicsx.simulations import spine as S
     from spine_fenicsx.simulations import spine_checkpoint as ckpt
 
     try:
         todo = check_cases(cases)
-        data = load_toml(config if config else S.config_path("rom"))
+        data = load_toml(S.config_path("rom"))
+        if config:  # the user's file overrides only the fields it names
+            data = merge(data, load_toml(config))
         if quick:
             data = merge(data, S.quick_overrides("rom"))
         if mesh:
@@ -336,42 +344,62 @@ def run_rom(
             data = merge(data, {"protocol": {"restart_from": str(cand)}})
             rf = str(cand)
         if rf:
-            ckpt.require(rf, comm)  # before meshing
+            ckpt.check(rf, comm)  # before meshing
         cfgs = {c: S._from_data("rom", merge(data, {"protocol": {"moment_case": c},
                                                     "output": {"directory": str(root / c)}}))
                 for c in todo}
-    except (ConfigError, RomError, ckpt.CheckpointError) as e:
+        drv.open_run_folder(root, comm, resume=resume, overwrite=overwrite, must_exist=())
+    except (ConfigError, RomError) as e:
         if comm.rank == 0:
             print(f"spine-fenicsx run rom: {e}", file=sys.stderr, flush=True)
-        return 2
+        return drv.EXIT_INPUT
     sm = None
-    code = 0
-    for case, cfg in cfgs.items():
-        folder = Path(cfg.output.directory)
-        if _completed_same(folder, cfg, comm):
-            log0(comm, f"rom: {case} already completed in {folder} (not run again)")
-            continue
-        if sm is None:
-            sm = build_spine_mesh(cfg.mesh.spec(), comm=comm)
-        log0(comm, f"rom: load case {case}, {cfg.protocol.moment:g} N·m in "
-                   f"{cfg.protocol.moment_steps} steps over {cfg.protocol.ramp_time:g} s")
-        try:
-            sim = S.SpineSimulation(cfg, comm, spine_mesh=sm)
-            res = sim.run()
-        except (ConfigError, ckpt.CheckpointError) as e:
-            if comm.rank == 0:
-                print(f"spine-fenicsx run rom ({case}): {e}", file=sys.stderr, flush=True)
-            return 2
-        if not res.completed:
-            code = 1
+    code = drv.EXIT_DONE
+    signals = drv.StopSignals(comm, root)
+    try:
+        with signals.installed():
+            for case, cfg in cfgs.items():
+                folder = Path(cfg.output.directory)
+                if _completed_same(folder, cfg, comm):
+                    log0(comm, f"rom: {case} already completed in {folder} (not run again)")
+                    continue
+                again = resume and _has_files(folder, comm)
+                if again:  # an interrupted case continues; anything else is refused
+                    rs.require_resumable(folder, comm)
+                    rs.check_resume_config(folder, cfg, comm, S.RESUME_FREE)
+                    ckpt.check(folder, comm)
+                if sm is None:
+                    sm = build_spine_mesh(cfg.mesh.spec(), comm=comm)
+                log0(comm, f"rom: load case {case}, {cfg.protocol.moment:g} N·m in "
+                           f"{cfg.protocol.moment_steps} steps over {cfg.protocol.ramp_time:g} s")
+                signals.folder = folder
+                sim = S.SpineSimulation(cfg, comm, spine_mesh=sm, resume=again)
+                res = sim.run(signals=signals)
+                if res.signal:
+                    return drv.exit_code(res)
+                if not res.completed:
+                    code = drv.EXIT_SOLVER
+    except ConfigError as e:
+        if comm.rank == 0:
+            print(f"spine-fenicsx run rom: {e}", file=sys.stderr, flush=True)
+        return drv.EXIT_INPUT
+    except KeyboardInterrupt:
+        return drv.interrupted_in_setup(signals.folder or root, comm, signals)
+    finally:
+        drv.release_lock(root, comm)
     if comm.rank == 0:
         try:
             md, rows = write_rom_report(root)
             print(f"rom report: {md} ({judged_summary(rows)})", flush=True)
         except RomError as e:
             print(f"spine-fenicsx run rom: {e}", file=sys.stderr, flush=True)
-            code = code or 2
+            code = code or drv.EXIT_INPUT
     return int(comm.bcast(code, root=0))
+
+
+def _has_files(folder: Path, comm: Any) -> bool:
+    return bool(comm.bcast(folder.is_dir() and any(folder.iterdir()) if comm.rank == 0 else None,
+                           root=0))
 
 
 def _completed_same(folder: Path, cfg: Any, comm: Any) -> bool:

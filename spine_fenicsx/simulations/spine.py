@@ -60,6 +60,7 @@ from spine_fenicsx.geometry import (  # noqa: E402
     build_spine_mesh,
     interpolate_annulus_fibres,
 )
+from spine_fenicsx.geometry.params import SIZE_FACTOR_RANGE  # noqa: E402
 from spine_fenicsx.kinematics import level_kinematics, rigid_fit  # noqa: E402
 from spine_fenicsx.loads import gravity_loads  # noqa: E402
 from spine_fenicsx.materials import (  # noqa: E402
@@ -92,12 +93,15 @@ from spine_fenicsx.muscles.output import LineMeshWriter  # noqa: E402
 from spine_fenicsx.output import CSVHistory, FieldWriter, RunFolder, log0, mesh_hash  # noqa: E402
 from spine_fenicsx.point_loads import DeadPointForces  # noqa: E402
 from spine_fenicsx.poro import PoroModel, Region, StepCheck  # noqa: E402
+from spine_fenicsx.simulations import driver as drv  # noqa: E402
+from spine_fenicsx.simulations import resume as rs  # noqa: E402
 from spine_fenicsx.simulations import spine_checkpoint as ckpt  # noqa: E402
+from spine_fenicsx.simulations.registry import SPINE_SIMULATIONS  # noqa: E402
 from spine_fenicsx.solver import SolveRecord  # noqa: E402
-from spine_fenicsx.timestepping import AdaptiveStepper, RunResult, StepInfo  # noqa: E402
+from spine_fenicsx.timestepping import RunResult, StepInfo  # noqa: E402
 
 #: The four simulations of docs/model.md §6.1 (name -> packaged protocol file).
-SIMULATIONS = ("standing", "standing-no-muscles", "night-rest", "standing-after-rest", "rom")
+SIMULATIONS = SPINE_SIMULATIONS
 
 _MATS = disc_materials()
 
@@ -186,7 +190,14 @@ class MeshConfig:
     """Mesh level of the geometry (``spine_fenicsx.geometry.MESH_LEVELS``) or a size factor."""
 
     level: str = param("default", choices=tuple(MESH_LEVELS))
-    size_factor: float = param(0.0, ge=0, le=10, doc="overrides the level when > 0")
+    size_factor: float = param(0.0, ge=0, le=SIZE_FACTOR_RANGE[1],
+                               doc="overrides the level when > 0 (then within SIZE_FACTOR_RANGE)")
+
+    def validate(self, prefix: str) -> None:  # noqa: D102
+        lo, hi = SIZE_FACTOR_RANGE
+        if self.size_factor and not lo <= self.size_factor <= hi:
+            raise ConfigError(f"{prefix}.size_factor = {self.size_factor:g}: allowed 0 (use the "
+                              f"level) or [{lo:g}, {hi:g}]")
 
     def spec(self) -> str | float:
         """What :func:`build_spine_mesh` takes."""
@@ -269,12 +280,16 @@ def config_path(name: str) -> Path:
 def load_config(
     name: str, path: str | Path | None = None, overrides: dict | None = None
 ) -> SpineConfig:
-    """Defaults, the packaged ``configs/<name>.toml`` (or ``path``), then ``overrides``; validated.
+    """The packaged ``configs/<name>.toml``, the user file ``path`` over it, then ``overrides``.
+
+    A user file overrides only the fields it names (an empty file gives the packaged protocol).
 
     Raises:
         ConfigError: naming the field, the value and the allowed range.
     """
-    data = load_toml(path if path is not None else config_path(name))
+    data = load_toml(config_path(name))
+    if path is not None:
+        data = merge(data, load_toml(path))
     if overrides:
         data = merge(data, overrides)
     return _from_data(name, data)
@@ -814,8 +829,28 @@ class SpineSimulation:
             )
             self.spine.t_start = self.restart.t
 
-    def run(self, out: str | Path | None = None) -> RunResult:
-        """Run the protocol; return the stepper's result (completed or stopped, with why)."""
+    def schedule(self) -> drv.Schedule:
+        """The protocol's time span, milestones, phases and the ramp's dt_max."""
+        sp, p = self.spine, self.cfg.protocol
+        return drv.Schedule(
+            t_start=sp.t_start,
+            t_end=sp.t_end,
+            milestones=sp.load_milestones,
+            phase_of=sp.phase,
+            dt_max_of=drv.dt_max_schedule(
+                self.cfg.time.dt_max, [(sp.t_load, sp.t_ramp_end, p.dt_max_ramp)]
+            ),
+        )
+
+    def run(
+        self, out: str | Path | None = None, signals: drv.StopSignals | None = None
+    ) -> RunResult:
+        """Run the protocol; return the stepper's result (completed or stopped, with why).
+
+        Args:
+            out: the run folder (default ``output.directory``).
+            signals: stop cleanly on SIGINT/SIGTERM (see :class:`~.driver.StopSignals`).
+        """
         cfg = self.cfg
         comm = self.comm
         sp = self.spine
@@ -836,17 +871,12 @@ class SpineSimulation:
             petsc_options=md.problem.options if md.problem else {},
             restart_from=cfg.protocol.restart_from,
         )
-        folder.status("running")
         cols = ["step", "t_s", "phase", "dt_s", "newton_its", "residual", "load_factor"]
         cols += list(sp.measure().keys()) + ["min_J", "wall_s"]
-        last = resumed.step if resumed else None
         fcols = ["step", "t_s", "name", "group", "side", "vertebra", "rest_length", "length",
                  "strain", "zeta", "force", "force_active", "force_passive", "force_matrix"]
-        try:
-            hist = CSVHistory(folder.path / "history.csv", cols, comm, resume_step=last)
-            fhist = CSVHistory(folder.path / "fascicles.csv", fcols, comm, resume_step=last)
-        except ValueError as e:
-            raise ckpt.CheckpointError(str(e)) from e
+        hist = rs.open_history(folder.path / "history.csv", cols, comm, resumed)
+        fhist = rs.open_history(folder.path / "fascicles.csv", fcols, comm, resumed)
         self.fascicle_history: list[dict[str, Any]] = list(fhist.rows)
         writer = None
         lines = [s for s in (sp.fascicles, sp.ligaments) if s is not None]
@@ -864,6 +894,8 @@ class SpineSimulation:
             f"{len(sp.contacts)} contact pairs, {comm.size} rank(s), "
             f"meshed in {sp.mesh_time:.1f} s -> {folder.path}",
         )
+        if resumed is not None:
+            log0(comm, f"{len(hist.rows)} history rows kept")
         wall0 = time.perf_counter()
 
         def record(t: float, info: StepInfo | None) -> None:
@@ -901,71 +933,44 @@ class SpineSimulation:
                     f"  Newton {info.iterations:2d}  IDP (MPa) {idp}{mom}  "
                     f"({info.wall_time:.1f} s)",
                 )
-                if cfg.output.checkpoint:
-                    ckpt.write(folder.path, md, t, info.index, self.mesh_hash, comm,
-                               dt=info.next_dt)
 
-        # Row 0: the initial state (the reference, or the restart state), before the Donnan
-        # switch-on when starting from the reference.
-        if resumed is None:
+        def initial_row() -> None:
+            # Row 0: the initial state (the reference, or the restart state), before the Donnan
+            # switch-on when starting from the reference.
             scale = float(md.osmotic_scale.value)
             if self.restart is None:
                 md.osmotic_scale.value = 0.0
             record(sp.t_start, None)
             md.osmotic_scale.value = scale
-        stepper = AdaptiveStepper(
-            sp,
-            cfg.time,
-            on_step=lambda s: record(s.t, s),
-            log=lambda msg: log0(comm, msg),
-            phase_of=sp.phase,
-            dt_max_of=lambda t: (
-                cfg.protocol.dt_max_ramp
-                if sp.t_load - 1e-9 <= t < sp.t_ramp_end - 1e-9
-                else cfg.time.dt_max
-            ),
+
+        def checkpoint(info: StepInfo) -> None:
+            if cfg.output.checkpoint:
+                ckpt.write(folder.path, md, info.t, info.index, self.mesh_hash, comm,
+                           dt=info.next_dt)
+
+        dt_first = None
+        if self.restart is not None and self.restart.dt > 0:
+            dt_first = min(cfg.time.dt_initial, self.restart.dt)
+        result, wall = drv.run_loop(
+            comm=comm,
+            folder=folder,
+            model=sp,
+            time_cfg=cfg.time,
+            schedule=self.schedule(),
+            record=record,
+            initial_row=initial_row,
+            checkpoint=checkpoint,
+            signals=signals,
+            resumed=resumed,
+            dt_first=dt_first,
+            history_steps=lambda k: [drv.row_step(r) for r in hist.rows if 1 <= r["step"] <= k],
+            close=[hist, fhist, writer, lwriter],
         )
-        t0 = sp.t_start
-        if resumed is not None:
-            # Exactly where the interrupted run was: time, step index and the next step size.
-            t0, stepper.index, stepper.dt = resumed.t, resumed.step, resumed.dt
-            log0(comm, f"resuming {folder.path} at step {resumed.step}, t = {resumed.t:.6g} s, "
-                       f"next dt = {resumed.dt:.4g} s ({len(hist.rows)} history rows kept)")
-        elif self.restart is not None and self.restart.dt > 0:
-            stepper.dt = min(cfg.time.dt_initial, self.restart.dt)
-        marks = [m for m in sp.load_milestones if t0 < m < sp.t_end]
-        result = stepper.run(t0, sp.t_end, milestones=marks)
-        md.release()  # free PETSc/MUMPS memory before plots, renders, the next run
-        if resumed is not None:
-            # Steps and Newton counts of the whole run, not only of this invocation.
-            done = [_row_step(r) for r in hist.rows if 1 <= r["step"] <= resumed.step]
-            result.steps = done + result.steps
-        hist.close()
-        fhist.close()
-        if writer is not None:
-            writer.close()
-        if lwriter is not None:
-            lwriter.close()
-        wall = time.perf_counter() - wall0
         self.history = hist
         self.result = result
         summary = self.summary(hist, result, wall)
         folder.write_json("summary.json", summary)
-        if result.interrupted:
-            folder.status("interrupted", t_end=result.t_end, reason=result.message, wall_s=wall)
-            log0(comm, f"INTERRUPTED: {result.message}. Continue with --resume (same --out); "
-                       f"results up to t = {result.t_end:.6g} s are in {folder.path}")
-        elif result.completed:
-            folder.status("completed", t_end=result.t_end, wall_s=wall)
-            log0(
-                comm,
-                f"completed in {wall:.1f} s: {len(result.steps)} steps, "
-                f"{result.newton_iterations} Newton iterations, {result.rejected} rejected",
-            )
-        else:
-            folder.status("stopped", t_end=result.t_end, reason=result.message, wall_s=wall)
-            log0(comm, f"STOPPED: {result.message}. Results up to t = {result.t_end:.6g} s are in "
-                       f"{folder.path}")
+        drv.finish(comm, folder, result, wall)
         if cfg.output.plots and comm.rank == 0:
             from spine_fenicsx.simulations import spine_plots
 
@@ -1010,13 +1015,13 @@ class SpineSimulation:
             )
         return writer
 
-    def _resume_state(self, folder: RunFolder) -> ckpt.Checkpoint:
+    def _resume_state(self, folder: RunFolder) -> drv.Resumed:
         """Restore the folder's own checkpoint; refuse a folder run with another configuration."""
-        _check_resume_config(folder.path, self.cfg, self.comm)
+        rs.check_resume_config(folder.path, self.cfg, self.comm, RESUME_FREE)
         c = ckpt.read(folder.path, self.spine.model, self.mesh_hash, self.comm)
         if not c.dt > 0:
             raise ckpt.CheckpointError(f"cannot resume: {c.path} has no step size (dt = {c.dt})")
-        return c
+        return drv.Resumed(c.t, c.step, c.dt)
 
     def summary(self, hist: CSVHistory, result: RunResult, wall: float) -> dict[str, Any]:
         """The summary.json content: inputs, mesh size, end values per level, muscle forces."""
@@ -1091,31 +1096,37 @@ def _main_rotation(q: dict[str, Any], case: str, level: str) -> float:
     return sense * float(q[f"rot_{motion}_{level}_deg"])
 
 
-def _flat(d: dict, prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
+def resolve_config(
+    name: str,
+    config: str | None = None,
+    mesh: str | None = None,
+    out: str | None = None,
+    quick: bool = False,
+    max_steps: int | None = None,
+    max_wall_time: float | None = None,
+) -> SpineConfig:
+    """The validated configuration of a ``run``: packaged protocol < user file < options.
 
-
-def _row_step(r: dict[str, Any]) -> StepInfo:
-    """A StepInfo rebuilt from a history row (for the totals of a resumed run)."""
-    return StepInfo(index=int(r["step"]), t=float(r["t_s"]), dt=float(r["dt_s"]),
-                    iterations=int(r["newton_its"]), residual=float(r["residual"]), retries=0,
-                    wall_time=0.0, phase=str(r["phase"]))
-
-
-def _resolve_restart(cfg_data: dict, out: str | None) -> None:
-    """A relative ``restart_from`` that does not exist is looked for next to ``out``."""
-    proto = cfg_data.get("protocol", {})
-    rf = proto.get("restart_from", "")
-    if rf and out and not Path(rf).is_absolute() and not Path(rf).exists():
-        cand = Path(out).parent / Path(rf).name
-        if cand.exists():
-            proto["restart_from"] = str(cand)
+    The packaged ``configs/<name>.toml`` is the base; a user ``config`` file overrides only the
+    fields it names; then the command-line options. Raises ConfigError naming the field.
+    """
+    if name not in SIMULATIONS:
+        raise ConfigError(f"simulation {name!r}: expected one of {', '.join(SIMULATIONS)}")
+    overrides: dict[str, Any] = quick_overrides(name) if quick else {}
+    if mesh:
+        overrides["mesh"] = mesh_override(mesh)
+    if out:
+        overrides.setdefault("output", {})["directory"] = out
+    if max_steps is not None:
+        overrides.setdefault("time", {})["max_steps"] = max_steps
+    if max_wall_time is not None:
+        overrides.setdefault("time", {})["max_wall_time"] = max_wall_time
+    data = load_toml(config_path(name))
+    if config:  # the user's file overrides only the fields it names
+        data = merge(data, load_toml(config))
+    data = merge(data, overrides)
+    rs.resolve_restart(data, out)
+    return _from_data(name, data)
 
 
 def run_simulation(
@@ -1128,12 +1139,13 @@ def run_simulation(
     resume: bool = False,
     max_steps: int | None = None,
     max_wall_time: float | None = None,
+    overwrite: bool = False,
 ) -> int:
-    """Run one of the four spine simulations (the CLI entry point).
+    """Run one of the spine simulations (the CLI entry point).
 
     Args:
-        name: ``standing``, ``standing-no-muscles``, ``night-rest`` or ``standing-after-rest``.
-        config: a TOML file (default: the packaged ``configs/<name>.toml``).
+        name: ``standing``, ``standing-no-muscles``, ``night-rest``, ``standing-after-rest``.
+        config: a TOML file layered over the packaged ``configs/<name>.toml``.
         mesh: a mesh level name of the geometry or a size factor (e.g. ``"2.5"``).
         out: the run folder (default: ``output.directory`` of the config).
         quick: the shortened protocol of :func:`quick_overrides`.
@@ -1142,91 +1154,61 @@ def run_simulation(
             configuration; completed steps are kept, the history continues).
         max_steps: interrupt after this many steps (``time.max_steps``; resumable).
         max_wall_time: interrupt after this many seconds (``time.max_wall_time``; resumable).
+        overwrite: move a non-empty run folder aside (``DIR.old-<timestamp>``) and start anew.
 
     Returns:
-        0 completed, 1 stopped (dt below dt_min; results so far are written), 2 bad input
-        (configuration, mesh level, missing/mismatching restart checkpoint, nothing to resume),
-        3 interrupted on purpose (resume with ``resume=True``); the message is printed on rank 0
-        to stderr.
+        An exit code of :data:`~spine_fenicsx.simulations.driver.EXIT_CODES`; the message is
+        printed on rank 0 to stderr.
     """
     import sys
 
-    overrides: dict[str, Any] = quick_overrides(name) if quick else {}
-    if mesh:
-        overrides["mesh"] = mesh_override(mesh)
-    if out:
-        overrides.setdefault("output", {})["directory"] = out
-    if max_steps is not None:
-        overrides.setdefault("time", {})["max_steps"] = max_steps
-    if max_wall_time is not None:
-        overrides.setdefault("time", {})["max_wall_time"] = max_wall_time
     try:
-        if name not in SIMULATIONS:
-            raise ConfigError(f"simulation {name!r}: expected one of {', '.join(SIMULATIONS)}")
-        data = load_toml(config if config else config_path(name))
-        data = merge(data, overrides)
-        _resolve_restart(data, out)
-        cfg = _from_data(name, data)
+        cfg = resolve_config(name, config, mesh, out, quick, max_steps, max_wall_time)
+        folder = Path(cfg.output.directory)
         if resume:
-            _require_resumable(Path(cfg.output.directory), cfg, comm)
-        sim = SpineSimulation(cfg, comm, resume=resume)
-        result = sim.run()
-    except (ConfigError, ckpt.CheckpointError) as e:
+            rs.require_resumable(folder, comm)
+            rs.check_resume_config(folder, cfg, comm, RESUME_FREE)
+            ckpt.check(folder, comm)
+        if cfg.protocol.restart_from:
+            ckpt.check(cfg.protocol.restart_from, comm)
+        drv.open_run_folder(folder, comm, resume=resume, overwrite=overwrite)
+    except ConfigError as e:
         if comm.rank == 0:
             print(f"spine-fenicsx run {name}: {e}", file=sys.stderr, flush=True)
-        return 2
+        return drv.EXIT_INPUT
+    signals = drv.StopSignals(comm, folder)
+    try:
+        with signals.installed():
+            sim = SpineSimulation(cfg, comm, resume=resume)
+            result = sim.run(signals=signals)
+    except ConfigError as e:
+        if comm.rank == 0:
+            print(f"spine-fenicsx run {name}: {e}", file=sys.stderr, flush=True)
+        return drv.EXIT_INPUT
+    except KeyboardInterrupt:
+        return drv.interrupted_in_setup(folder, comm, signals)
+    finally:
+        drv.release_lock(folder, comm)
     if comm.rank == 0:
         print(f"summary: {sim.folder.path / 'summary.json'}", flush=True)
-    return 0 if result.completed else 3 if result.interrupted else 1
+    return drv.exit_code(result)
 
 
 def mesh_override(mesh: str) -> dict[str, Any]:
     """The ``[mesh]`` table of a ``--mesh`` argument: a size factor ("2.5") or a level name."""
     try:
-        return {"size_factor": float(mesh)}
+        sf = float(mesh)
     except ValueError:
+        if mesh not in MESH_LEVELS:
+            raise ConfigError(f"--mesh {mesh!r}: expected a level ({', '.join(MESH_LEVELS)}) or "
+                              f"a size factor in [{SIZE_FACTOR_RANGE[0]:g}, "
+                              f"{SIZE_FACTOR_RANGE[1]:g}]") from None
         return {"level": mesh}
-
-
-def _check_resume_config(folder: Path, cfg: SpineConfig, comm: MPI.Comm) -> None:
-    """Refuse to resume ``folder`` with a configuration other than the interrupted run's."""
-    import tomllib
-
-    from spine_fenicsx.config import dumps_toml
-
-    path = folder / "config.toml"
-    saved = None
-    if comm.rank == 0 and path.is_file():
-        saved = tomllib.loads(path.read_text())
-    saved = comm.bcast(saved, root=0)
-    if saved is None:
-        raise ckpt.CheckpointError(f"cannot resume: {path} does not exist (nothing to resume)")
-    a, b = _flat(saved), _flat(tomllib.loads(dumps_toml(to_dict(cfg))))
-    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in RESUME_FREE)
-    if diff:
-        raise ckpt.CheckpointError(
-            f"cannot resume {folder}: the configuration differs from the interrupted run's in "
-            f"{', '.join(diff)} (only {', '.join(sorted(RESUME_FREE))} may change)"
-        )
-
-
-def _require_resumable(folder: Path, cfg: SpineConfig, comm: MPI.Comm) -> None:
-    """Fail before meshing if ``folder`` holds no checkpoint of its own or a completed run."""
-    import json
-
-    msg = ""
-    if comm.rank == 0:
-        if not (folder / ckpt.FILE).is_file():
-            msg = (f"cannot resume: {folder / ckpt.FILE} does not exist (no step of a run in "
-                   f"{folder} was completed; give the interrupted run's --out)")
-        elif (folder / "status.json").is_file():
-            state = json.loads((folder / "status.json").read_text()).get("state")
-            if state == "completed":
-                msg = f"cannot resume: the run in {folder} is already completed"
-    msg = comm.bcast(msg, root=0)
-    if msg:
-        raise ckpt.CheckpointError(msg)
-    _check_resume_config(folder, cfg, comm)
+    lo, hi = SIZE_FACTOR_RANGE
+    if not lo <= sf <= hi:
+        raise ConfigError(f"--mesh {mesh}: a size factor must lie in [{lo:g}, {hi:g}] (or give a "
+                          f"level: {', '.join(MESH_LEVELS)})")
+    return {"size_factor": sf}
 
 
 def _from_data(name: str, data: dict) -> SpineConfig:

@@ -114,18 +114,21 @@ def require(folder: str | Path, comm: MPI.Comm) -> Path:
     return path
 
 
-def read(folder: str | Path, model: PoroModel, mesh_hash: str, comm: MPI.Comm) -> Checkpoint:
-    """Restore ``model.w`` and ``model.w_n`` from a checkpoint (collective).
-
-    Raises:
-        CheckpointError: missing file, a different mesh, or unmatched dofs.
-    """
-    path = require(folder, comm)
-    data = None
+def _load(path: Path, comm: MPI.Comm) -> dict:
+    """Every array of a checkpoint file, read by rank 0 and broadcast; CheckpointError if bad."""
+    data: dict | str | None = None
     if comm.rank == 0:
-        with np.load(path) as z:
-            data = {k: z[k] for k in z.files}
+        try:
+            with np.load(path) as z:
+                data = {k: z[k] for k in z.files}
+        except Exception as e:  # noqa: BLE001 - zipfile.BadZipFile, EOFError, OSError, ValueError...
+            data = (f"checkpoint {str(path)!r} is unreadable ({type(e).__name__}: {e}): it is "
+                    "truncated or corrupt; start the run again (--overwrite moves the folder "
+                    "aside)")
+    # Rank 0 read alone: every rank gets the data or the error, so none waits for another.
     data = comm.bcast(data, root=0)
+    if isinstance(data, str):
+        raise CheckpointError(data)
     assert data is not None
     missing = sorted({"mesh_hash", "keys", "values", "t", "step", "dt"} - set(data))
     if missing:
@@ -134,6 +137,22 @@ def read(folder: str | Path, model: PoroModel, mesh_hash: str, comm: MPI.Comm) -
             "written by spine_fenicsx, or the write was cut off); start the run again without "
             "--resume"
         )
+    return data
+
+
+def check(folder: str | Path, comm: MPI.Comm) -> None:
+    """Fail early (before meshing, collectively) if a folder's checkpoint is missing or bad."""
+    _load(require(folder, comm), comm)
+
+
+def read(folder: str | Path, model: PoroModel, mesh_hash: str, comm: MPI.Comm) -> Checkpoint:
+    """Restore ``model.w`` and ``model.w_n`` from a checkpoint (collective).
+
+    Raises:
+        CheckpointError: missing file, a different mesh, or unmatched dofs.
+    """
+    path = require(folder, comm)
+    data = _load(path, comm)
     if str(data["mesh_hash"]) != mesh_hash:
         raise CheckpointError(
             f"checkpoint {str(path)!r} was written on a different mesh (hash "

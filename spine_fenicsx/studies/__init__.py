@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from spine_fenicsx.config import ConfigError, dumps_toml, merge
+from spine_fenicsx.simulations.registry import ISOLATED_DISC, SPINE_PROTOCOLS
 
 Runner = Callable[[dict, Any, Path], dict[str, float]]
 
@@ -629,11 +630,8 @@ def _register_spine() -> None:
 #: Simulations of this package registered on first use (keeps ``import spine_fenicsx.studies``
 #: free of dolfinx, so that PETSc options can be set before PETSc starts).
 _BUILTIN: dict[str, Callable[[], None]] = {
-    "isolated-disc": _register_isolated_disc,
-    **{
-        n: _register_spine
-        for n in ("standing", "standing-no-muscles", "night-rest", "standing-after-rest")
-    },
+    ISOLATED_DISC: _register_isolated_disc,
+    **{n: _register_spine for n in SPINE_PROTOCOLS},
 }
 
 __all__ = [

@@ -333,11 +333,11 @@ def refine_command(argv: list[str]) -> int:
 
     PETSc options (``-spine_snes_monitor``) may follow the command's own arguments.
     """
-    from spine_fenicsx.cli import _init_petsc, _split_petsc
+    from spine_fenicsx.petsc_args import init_petsc, split_petsc
 
-    ours, petsc = _split_petsc(list(argv))
+    ours, petsc = split_petsc(list(argv))
     args = refine_parser().parse_args(ours)
-    _init_petsc(petsc)
+    init_petsc(petsc)
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD

@@ -1,0 +1,100 @@
+"""Resuming an interrupted run: what may change, what must exist, the history to continue.
+
+Every check here is collective (rank 0 reads, the verdict is broadcast) and happens before
+meshing where it can, so that a folder that cannot be resumed is refused in a second with one
+line, and no rank is left waiting for another.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from mpi4py import MPI
+
+from spine_fenicsx.config import dumps_toml, to_dict
+from spine_fenicsx.simulations.driver import Resumed, RunFolderError
+
+
+class ResumeError(RunFolderError):
+    """The run folder cannot be resumed (exit 2)."""
+
+
+def flat(d: dict, prefix: str = "") -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}``."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def check_resume_config(folder: Path, cfg: Any, comm: MPI.Comm, free: frozenset[str]) -> None:
+    """Refuse to resume ``folder`` with a configuration other than the interrupted run's."""
+    path = folder / "config.toml"
+    saved: Any = None
+    if comm.rank == 0 and path.is_file():
+        try:
+            saved = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            saved = f"cannot resume: {path} is unreadable ({e})"
+    saved = comm.bcast(saved, root=0)
+    if saved is None:
+        raise ResumeError(f"cannot resume: {path} does not exist (nothing to resume)")
+    if isinstance(saved, str):
+        raise ResumeError(saved)
+    a, b = flat(saved), flat(tomllib.loads(dumps_toml(to_dict(cfg))))
+    diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in free)
+    if diff:
+        raise ResumeError(
+            f"cannot resume {folder}: the configuration differs from the interrupted run's in "
+            f"{', '.join(diff)} (only {', '.join(sorted(free))} may change)"
+        )
+
+
+def require_resumable(folder: Path, comm: MPI.Comm, checkpoint_file: str = "checkpoint.npz") -> None:
+    """Fail before meshing if ``folder`` holds no checkpoint of its own or a completed run."""
+    msg = ""
+    if comm.rank == 0:
+        if not (folder / checkpoint_file).is_file():
+            msg = (f"cannot resume: {folder / checkpoint_file} does not exist (no step of a run "
+                   f"in {folder} was completed; give the interrupted run's --out)")
+        elif (folder / "status.json").is_file():
+            try:
+                state = json.loads((folder / "status.json").read_text()).get("state")
+            except (OSError, ValueError):
+                state = None
+            if state == "completed":
+                msg = f"cannot resume: the run in {folder} is already completed"
+    msg = comm.bcast(msg, root=0)
+    if msg:
+        raise ResumeError(msg)
+
+
+def open_history(path: Path, columns: Sequence[str], comm: MPI.Comm, resumed: Resumed | None):
+    """A :class:`~spine_fenicsx.output.CSVHistory`, continued up to the checkpoint's step."""
+    from spine_fenicsx.output import CSVHistory
+
+    try:
+        return CSVHistory(path, columns, comm, resume_step=resumed.step if resumed else None)
+    except ValueError as e:
+        raise ResumeError(str(e)) from e
+
+
+def resolve_restart(cfg_data: dict, out: str | None) -> None:
+    """A relative ``restart_from`` that does not exist is looked for next to ``out``."""
+    proto = cfg_data.get("protocol", {})
+    rf = proto.get("restart_from", "")
+    if rf and out and not Path(rf).is_absolute() and not Path(rf).exists():
+        cand = Path(out).parent / Path(rf).name
+        if cand.exists():
+            proto["restart_from"] = str(cand)
+
+
+__all__ = ["ResumeError", "check_resume_config", "flat", "open_history", "require_resumable",
+           "resolve_restart"]
