@@ -81,6 +81,10 @@ class DeadPointForces:
         """Dead load on a linear coupling: no Jacobian term."""
         return None
 
+    def coupled_dofs(self) -> list[np.ndarray]:
+        """None: a dead force adds nothing to the Jacobian."""
+        return []
+
     def positions(self, x: PETSc.Vec) -> np.ndarray:
         """Current positions of the load points (mm; collective)."""
         vals = self.gathered.values(x)

@@ -63,6 +63,10 @@ class DiscreteContribution(Protocol):
     def add_jacobian(self, x: PETSc.Vec, A: PETSc.Mat) -> None:  # noqa: D102
         ...
 
+    def coupled_dofs(self) -> list[np.ndarray]:
+        """Global dof sets whose entries couple densely in the Jacobian (for preallocation)."""
+        ...
+
 
 @dataclass
 class SolveRecord:
@@ -171,6 +175,17 @@ class SNESProblem:
         self.snes.setMonitor(lambda _s, _it, norm: self._norms.append(float(norm)))
         self._bc_dofs = self._collect_bc_dofs()
 
+    def preallocate(self) -> None:
+        """Preallocate the Jacobian for the forms plus the dense blocks of the discrete terms.
+
+        Call once after adding contributions whose :meth:`DiscreteContribution.coupled_dofs`
+        reach outside the form's sparsity (line elements, contact pairs).
+        """
+        blocks = [b for c in self.contributions for b in c.coupled_dofs()]
+        # the form's structure: one assembly (dolfinx's create_matrix only preallocates)
+        dolfinx.fem.petsc.assemble_matrix(self.A, self._J, self.bcs, diag=1.0)
+        _preallocate(self.A, blocks, self._J, self.bcs)
+
     # -- assembly -------------------------------------------------------------------------------
     def _collect_bc_dofs(self) -> np.ndarray:
         """Global indices of the Dirichlet dofs owned by this rank."""
@@ -273,3 +288,46 @@ class SNESProblem:
         """Free the PETSc objects (collective)."""
         for obj in (self.snes, self.A, self.b, self.x):
             obj.destroy()
+
+
+def _preallocate(A: PETSc.Mat, blocks: list[np.ndarray], form: Any, bcs: list) -> None:
+    """Re-preallocate the Jacobian for the form's pattern plus dense blocks of discrete terms.
+
+    Without it every new entry of a line element or contact pair outside the form's sparsity
+    reallocates the whole PETSc matrix (minutes per Jacobian on the default spine mesh). The
+    counts are upper bounds (duplicates counted twice); the structure is fixed by the first
+    assembly and kept.
+    """
+    lo, hi = A.getOwnershipRange()
+    A.assemble()
+    ai, aj, _ = A.getValuesCSR()
+    n = hi - lo
+    diag = (aj >= lo) & (aj < hi)
+    row = np.repeat(np.arange(n), np.diff(ai))
+    d_nnz = np.bincount(row[diag], minlength=n).astype(np.int64)
+    o_nnz = np.bincount(row[~diag], minlength=n).astype(np.int64)
+    for b in blocks:
+        b = np.unique(b)
+        mine = b[(b >= lo) & (b < hi)]
+        if mine.size == 0:
+            continue
+        nd = int(np.count_nonzero((b >= lo) & (b < hi)))
+        d_nnz[mine - lo] += nd
+        o_nnz[mine - lo] += b.size - nd
+    d_nnz = np.minimum(d_nnz, n)
+    o_nnz = np.minimum(o_nnz, A.getSize()[1] - n)
+    A.setPreallocationNNZ((d_nnz.astype(PETSc.IntType), o_nnz.astype(PETSc.IntType)))
+    A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+    # Fix the full structure now (the final assembly squeezes out unused room): the form's
+    # entries, then explicit zeros in every block (contact pairs inactive now may close later).
+    dolfinx.fem.petsc.assemble_matrix(A, form, bcs, diag=1.0)
+    A.assemble(PETSc.Mat.AssemblyType.FLUSH)
+    add = PETSc.InsertMode.ADD_VALUES
+    for b in blocks:
+        b = np.unique(b)
+        mine = b[(b >= lo) & (b < hi)]
+        if mine.size:
+            A.setValues(mine.astype(PETSc.IntType), b.astype(PETSc.IntType),
+                        np.zeros((mine.size, b.size)), addv=add)  # type: ignore[arg-type]
+    A.assemble()
+    A.zeroEntries()

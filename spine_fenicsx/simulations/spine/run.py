@@ -1,0 +1,402 @@
+"""Running a spine protocol: the run folder, the history and field output, the summary.
+
+:class:`SpineSimulation` steps a :class:`~.model.SpineModel` through its protocol with the shared
+run loop (:mod:`spine_fenicsx.simulations.driver`); :func:`run_simulation` is the command-line
+entry point (run-folder rules, signals, exit codes). Units: mm, N, MPa, s.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from spine_fenicsx import _compat  # noqa: F401
+
+# isort: split
+
+from mpi4py import MPI  # noqa: E402
+
+from spine_fenicsx.config import (  # noqa: E402
+    ConfigError,
+    to_dict,
+)
+from spine_fenicsx.geometry import (  # noqa: E402
+    DISCS,
+    VERTEBRAE,
+    SpineMesh,
+)
+from spine_fenicsx.muscles.output import LineMeshWriter  # noqa: E402
+from spine_fenicsx.output import CSVHistory, FieldWriter, RunFolder, log0, mesh_hash  # noqa: E402
+from spine_fenicsx.simulations import driver as drv  # noqa: E402
+from spine_fenicsx.simulations import resume as rs  # noqa: E402
+from spine_fenicsx.simulations import spine_checkpoint as ckpt  # noqa: E402
+from spine_fenicsx.simulations.spine.config import (  # noqa: E402
+    RESUME_FREE,
+    SpineConfig,
+    resolve_config,
+)
+from spine_fenicsx.simulations.spine.model import DISC_TISSUES, SpineModel  # noqa: E402
+from spine_fenicsx.timestepping import RunResult, StepInfo  # noqa: E402
+
+
+class SpineSimulation:
+    """Run one protocol of :class:`SpineModel`, writing the run folder as it goes.
+
+    Args:
+        cfg: the configuration.
+        comm: MPI communicator.
+        spine_mesh: optional prebuilt mesh.
+    """
+
+    def __init__(
+        self,
+        cfg: SpineConfig,
+        comm: MPI.Comm = MPI.COMM_WORLD,
+        spine_mesh: SpineMesh | None = None,
+        resume: bool = False,
+    ) -> None:
+        self.cfg = cfg
+        self.comm = comm
+        #: Continue the run folder's own checkpoint (an interrupted run) instead of starting anew.
+        self.resume = resume
+        self.restart: ckpt.Checkpoint | None = None
+        if cfg.protocol.restart_from:
+            # Fail before meshing if the checkpoint is missing.
+            ckpt.require(cfg.protocol.restart_from, comm)
+        self.spine = SpineModel(cfg, comm, spine_mesh)
+        self.mesh_hash = mesh_hash(self.spine.sm.mesh)
+        if cfg.protocol.restart_from:
+            self.restart = ckpt.read(
+                cfg.protocol.restart_from, self.spine.model, self.mesh_hash, comm
+            )
+            self.spine.t_start = self.restart.t
+
+    def schedule(self) -> drv.Schedule:
+        """The protocol's time span, milestones, phases and the ramp's dt_max."""
+        sp, p = self.spine, self.cfg.protocol
+        return drv.Schedule(
+            t_start=sp.t_start,
+            t_end=sp.t_end,
+            milestones=sp.load_milestones,
+            phase_of=sp.phase,
+            dt_max_of=drv.dt_max_schedule(
+                self.cfg.time.dt_max, [(sp.t_load, sp.t_ramp_end, p.dt_max_ramp)]
+            ),
+        )
+
+    def run(
+        self, out: str | Path | None = None, signals: drv.StopSignals | None = None
+    ) -> RunResult:
+        """Run the protocol; return the stepper's result (completed or stopped, with why).
+
+        Args:
+            out: the run folder (default ``output.directory``).
+            signals: stop cleanly on SIGINT/SIGTERM (see :class:`~.driver.StopSignals`).
+        """
+        cfg = self.cfg
+        comm = self.comm
+        sp = self.spine
+        md = sp.model
+        folder = RunFolder(out or cfg.output.directory, comm)
+        self.folder = folder
+        resumed = self._resume_state(folder) if self.resume else None
+        suffix = f"-resume-{resumed.step}" if resumed else ""
+        folder.write_config(cfg)
+        folder.write_provenance(
+            filename=f"provenance{suffix}.json",
+            resumed_at_step=resumed.step if resumed else None,
+            simulation=cfg.simulation,
+            mesh_hash=self.mesh_hash,
+            mesh_level=sp.sm.level,
+            mesh_cells=sp.cells,
+            dofs=sp.dofs,
+            petsc_options=md.problem.options if md.problem else {},
+            restart_from=cfg.protocol.restart_from,
+        )
+        cols = ["step", "t_s", "phase", "dt_s", "newton_its", "residual", "load_factor"]
+        cols += list(sp.measure().keys()) + ["min_J", "wall_s"]
+        fcols = ["step", "t_s", "name", "group", "side", "vertebra", "rest_length", "length",
+                 "strain", "zeta", "force", "force_active", "force_passive", "force_matrix"]
+        hist = rs.open_history(folder.path / "history.csv", cols, comm, resumed)
+        fhist = rs.open_history(folder.path / "fascicles.csv", fcols, comm, resumed)
+        self.fascicle_history: list[dict[str, Any]] = list(fhist.rows)
+        writer = None
+        lines = [s for s in (sp.fascicles, sp.ligaments) if s is not None]
+        # A resumed run continues its XDMF series in new files (fields-resume-<step>.xdmf).
+        lwriter = (
+            LineMeshWriter(comm, lines, folder.path / f"lines{suffix}.xdmf") if lines else None
+        )
+        if cfg.output.xdmf:
+            writer = self._field_writer(folder.path / f"fields{suffix}.xdmf")
+        log0(
+            comm,
+            f"{cfg.simulation}: mesh {sp.sm.level}, {sp.cells} cells, {sp.dofs} dofs, "
+            f"{len(sp.fascicle_info)} fascicles, "
+            f"{sp.ligaments.n if sp.ligaments else 0} ligament lines, "
+            f"{len(sp.contacts)} contact pairs, {comm.size} rank(s), "
+            f"meshed in {sp.mesh_time:.1f} s -> {folder.path}",
+        )
+        if resumed is not None:
+            log0(comm, f"{len(hist.rows)} history rows kept")
+        wall0 = time.perf_counter()
+
+        def record(t: float, info: StepInfo | None) -> None:
+            q = sp.measure()
+            chk = md.check_state()
+            row: dict[str, Any] = {
+                "step": info.index if info else 0,
+                "t_s": t,
+                "phase": sp.phase(t) if info else "initial",
+                "dt_s": info.dt if info else 0.0,
+                "newton_its": info.iterations if info else 0,
+                "residual": info.residual if info else 0.0,
+                "load_factor": sp.load_factor(t),
+                "min_J": chk.min_J,
+                "wall_s": time.perf_counter() - wall0,
+                **q,
+            }
+            hist.append(row)
+            for fr in sp.fascicle_rows():
+                r2 = {"step": row["step"], "t_s": t, **fr}
+                fhist.append(r2)
+                self.fascicle_history.append(r2)
+            if lwriter is not None:
+                lwriter.write(t, md.w.x.petsc_vec)
+            if writer is not None:
+                writer.write(t, md.w.sub(0).collapse(), md.w.sub(1).collapse())
+            if info is not None:
+                idp = " ".join(f"{d} {q[f'idp_{d}_MPa']:+.4f}" for d in DISCS)
+                mom = (f"  M {q['moment_Nm']:.2f} N*m, L3/S1 rot "
+                       f"{_main_rotation(q, cfg.protocol.moment_case, 'L3S1'):+.2f} deg"
+                       if "moment_Nm" in q else "")
+                log0(
+                    comm,
+                    f"  [{info.phase:4s}] step {info.index:3d} t = {t:9.2f} s dt = {info.dt:8.3g} s"
+                    f"  Newton {info.iterations:2d}  IDP (MPa) {idp}{mom}  "
+                    f"({info.wall_time:.1f} s)",
+                )
+
+        def initial_row() -> None:
+            # Row 0: the initial state (the reference, or the restart state), before the Donnan
+            # switch-on when starting from the reference.
+            scale = float(md.osmotic_scale.value)
+            if self.restart is None:
+                md.osmotic_scale.value = 0.0
+            record(sp.t_start, None)
+            md.osmotic_scale.value = scale
+
+        def checkpoint(info: StepInfo) -> None:
+            if cfg.output.checkpoint:
+                ckpt.write(folder.path, md, info.t, info.index, self.mesh_hash, comm,
+                           dt=info.next_dt)
+
+        dt_first = None
+        if self.restart is not None and self.restart.dt > 0:
+            dt_first = min(cfg.time.dt_initial, self.restart.dt)
+        result, wall = drv.run_loop(
+            comm=comm,
+            folder=folder,
+            model=sp,
+            time_cfg=cfg.time,
+            schedule=self.schedule(),
+            record=record,
+            initial_row=initial_row,
+            checkpoint=checkpoint,
+            signals=signals,
+            resumed=resumed,
+            dt_first=dt_first,
+            history_steps=lambda k: [drv.row_step(r) for r in hist.rows if 1 <= r["step"] <= k],
+            close=[hist, fhist, writer, lwriter],
+        )
+        self.history = hist
+        self.result = result
+        summary = self.summary(hist, result, wall)
+        folder.write_json("summary.json", summary)
+        drv.finish(comm, folder, result, wall)
+        if cfg.output.plots and comm.rank == 0:
+            from spine_fenicsx.simulations import spine_plots
+
+            spine_plots.plot_all(self, folder.path)
+        if cfg.output.render:
+            self.render(folder.path / "pressure_render.png")
+        return result
+
+    def render(self, path: Path) -> Path | None:
+        """Mid-sagittal cut of the deformed spine, discs coloured by total pressure (collective)."""
+        from spine_fenicsx.plots import render_cut
+
+        sp, md = self.spine, self.spine.model
+        parts = [(md.hydrostatic_pressure_expr(r), md.region_cells(r)) for r in DISC_TISSUES]
+        n = sp.sm.mesh.topology.index_map(3).size_local
+        bone = np.setdiff1d(np.arange(n, dtype=np.int32), md.region_cells(*DISC_TISSUES))
+        t = self.history.rows[-1]["t_s"]
+        return render_cut(
+            md, parts, bone, path,
+            f"{self.cfg.simulation}, t = {t / 3600:.2f} h: total pressure in the discs, "
+            "mid-sagittal cut (anterior right)",
+        )
+
+    def _field_writer(self, path: Path) -> FieldWriter:
+        """XDMF of u, p (P1) and cell fields.
+
+        J everywhere; Delta pi and the total pressure in the disc tissues; the annulus fibre
+        stretch of both families; region tags.
+        """
+        sp, md = self.spine, self.spine.model
+        writer = FieldWriter(path, sp.sm.mesh, sp.sm.cell_tags)
+        writer.add_cell_field("J", md.jacobian_expr())
+        for reg in DISC_TISSUES:
+            # Delta pi and the total hydrostatic pressure with each disc tissue's own law.
+            cells = md.region_cells(reg)
+            writer.add_cell_field("osmotic_pressure", md.osmotic_pressure_expr(reg), cells)
+            writer.add_cell_field("total_pressure", md.hydrostatic_pressure_expr(reg), cells)
+        af = md.region_cells("annulus_fibrosus")
+        for i in range(len(md.laws["annulus_fibrosus"].fibres)):
+            writer.add_cell_field(
+                f"fibre_stretch_{i + 1}", md.fibre_stretch_expr("annulus_fibrosus", i), af
+            )
+        return writer
+
+    def _resume_state(self, folder: RunFolder) -> drv.Resumed:
+        """Restore the folder's own checkpoint; refuse a folder run with another configuration."""
+        rs.check_resume_config(folder.path, self.cfg, self.comm, RESUME_FREE)
+        c = ckpt.read(folder.path, self.spine.model, self.mesh_hash, self.comm)
+        if not c.dt > 0:
+            raise ckpt.CheckpointError(f"cannot resume: {c.path} has no step size (dt = {c.dt})")
+        return drv.Resumed(c.t, c.step, c.dt)
+
+    def summary(self, hist: CSVHistory, result: RunResult, wall: float) -> dict[str, Any]:
+        """The summary.json content: inputs, mesh size, end values per level, muscle forces."""
+        sp = self.spine
+        rows = hist.rows
+        last, first = rows[-1], rows[0]
+        levels: dict[str, Any] = {}
+        for d in DISCS:
+            levels[d] = {
+                "idp_MPa": last[f"idp_{d}_MPa"],
+                "total_pressure_MPa": last[f"total_pressure_{d}_MPa"],
+                "dpi_MPa": last[f"dpi_{d}_MPa"],
+                "idp_initial_MPa": first[f"idp_{d}_MPa"],
+                "height_change_mm": last[f"height_{d}_mm"],
+                "fluid_volume_change_mm3": last[f"fluid_{d}_mm3"],
+                "np_fluid_volume_change_mm3": last[f"fluid_np_{d}_mm3"],
+            }
+        muscles: dict[str, Any] = {}
+        if sp.fascicles is not None:
+            for v in VERTEBRAE:
+                muscles[v] = {"force_N": last[f"muscle_{v}_N"], "active_N": last[f"active_{v}_N"],
+                              "force_left_N": last[f"muscle_{v}_L_N"],
+                              "force_right_N": last[f"muscle_{v}_R_N"]}
+        frows = sp.fascicle_rows()
+        groups: dict[str, dict[str, float]] = {}
+        for r in frows:
+            g = groups.setdefault(str(r["group"]), {"force_N": 0.0, "active_N": 0.0})
+            g["force_N"] += float(r["force"])
+            g["active_N"] += float(r["force_active"])
+        return {
+            "simulation": self.cfg.simulation,
+            "completed": result.completed,
+            "message": result.message,
+            "inputs": to_dict(self.cfg),
+            "mesh": {"level": sp.sm.level, "cells": sp.cells, "dofs": sp.dofs,
+                     "hash": self.mesh_hash},
+            "ranks": self.comm.size,
+            "t_start_s": sp.t_start,
+            "t_end_s": result.t_end,
+            "steps": len(result.steps),
+            "rejected_steps": result.rejected,
+            "newton_iterations": result.newton_iterations,
+            "newton_per_step": [s.iterations for s in result.steps],
+            "wall_time_s": wall,
+            "mesh_time_s": sp.mesh_time,
+            "gravity_loads": [
+                {"level": g.level, "force_N": g.force_N * self.cfg.protocol.load_scale,
+                 "anterior_offset_mm": g.anterior_offset_mm,
+                 "point_mm": sp.load_points[g.level].tolist(), "note": g.note}
+                for g in sp.loads
+            ] if self.cfg.protocol.gravity else [],
+            "levels": levels,
+            "muscle_force_per_vertebra": muscles,
+            "muscle_force_per_group": groups,
+            "fascicles": frows,
+            "contact_force_N": {k[8:-2]: v for k, v in last.items() if k.startswith("contact_")},
+            "min_J": float(np.min(hist.column("min_J"))),
+        }
+
+
+def _main_rotation(q: dict[str, Any], case: str, level: str) -> float:
+    """The rotation of ``level`` in the plane of a moment load case (deg, sense of the case)."""
+    from spine_fenicsx.simulations.rom import CASE_MOTION
+
+    _, motion, sense = CASE_MOTION[case]
+    return sense * float(q[f"rot_{motion}_{level}_deg"])
+
+
+def run_simulation(
+    name: str,
+    config: str | None = None,
+    mesh: str | None = None,
+    out: str | None = None,
+    quick: bool = False,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+    resume: bool = False,
+    max_steps: int | None = None,
+    max_wall_time: float | None = None,
+    overwrite: bool = False,
+) -> int:
+    """Run one of the spine simulations (the CLI entry point).
+
+    Args:
+        name: ``standing``, ``standing-no-muscles``, ``night-rest``, ``standing-after-rest``.
+        config: a TOML file layered over the packaged ``configs/<name>.toml``.
+        mesh: a mesh level name of the geometry or a size factor (e.g. ``"2.5"``).
+        out: the run folder (default: ``output.directory`` of the config).
+        quick: the shortened protocol of :func:`quick_overrides`.
+        comm: MPI communicator.
+        resume: continue the interrupted run in ``out`` from its own checkpoint (same
+            configuration; completed steps are kept, the history continues).
+        max_steps: interrupt after this many steps (``time.max_steps``; resumable).
+        max_wall_time: interrupt after this many seconds (``time.max_wall_time``; resumable).
+        overwrite: move a non-empty run folder aside (``DIR.old-<timestamp>``) and start anew.
+
+    Returns:
+        An exit code of :data:`~spine_fenicsx.simulations.driver.EXIT_CODES`; the message is
+        printed on rank 0 to stderr.
+    """
+    import sys
+
+    try:
+        cfg = resolve_config(name, config, mesh, out, quick, max_steps, max_wall_time)
+        folder = Path(cfg.output.directory)
+        if resume:
+            rs.require_resumable(folder, comm)
+            rs.check_resume_config(folder, cfg, comm, RESUME_FREE)
+            ckpt.check(folder, comm)
+        if cfg.protocol.restart_from:
+            ckpt.check(cfg.protocol.restart_from, comm)
+        drv.open_run_folder(folder, comm, resume=resume, overwrite=overwrite)
+    except ConfigError as e:
+        if comm.rank == 0:
+            print(f"spine-fenicsx run {name}: {e}", file=sys.stderr, flush=True)
+        return drv.EXIT_INPUT
+    signals = drv.StopSignals(comm, folder)
+    try:
+        with signals.installed():
+            sim = SpineSimulation(cfg, comm, resume=resume)
+            result = sim.run(signals=signals)
+    except ConfigError as e:
+        if comm.rank == 0:
+            print(f"spine-fenicsx run {name}: {e}", file=sys.stderr, flush=True)
+        return drv.EXIT_INPUT
+    except KeyboardInterrupt:
+        return drv.interrupted_in_setup(folder, comm, signals)
+    finally:
+        drv.release_lock(folder, comm)
+    if comm.rank == 0:
+        print(f"summary: {sim.folder.path / 'summary.json'}", flush=True)
+    return drv.exit_code(result)
+
+

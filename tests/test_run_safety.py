@@ -1,0 +1,400 @@
+"""The run loop's guarantees: nothing overwritten, nothing lost, every stop resumable, early errors.
+
+One test per defect of the first release (each failed on it):
+
+- a non-empty ``--out`` was silently overwritten; ``--overwrite`` now moves it aside;
+- no lock: a live run's folder could be written by a second process; a stale lock is reported;
+- a user ``--config`` replaced the packaged protocol instead of layering over it; a partial
+  ``[time]`` table reset the isolated disc's other time defaults;
+- SIGINT / SIGTERM left ``status.json`` = running (SIGINT became a solver failure); now the run
+  stops after the step with its checkpoint, exits 130 / 143 and resumes;
+- a truncated checkpoint gave a raw traceback after meshing, read by rank 0 alone (a hang on 2
+  ranks); an unwritable ``--out``, a wrong PETSc option, unknown ``verify --only`` ids, ``--mesh
+  7`` / ``--mesh 0``, bad ``mesh`` inputs and a missing FEniCSx gave tracebacks or silence;
+- the isolated disc could not be resumed: the resumed run now equals the straight one to 1e-12
+  with equal Newton counts.
+
+The command-line tests start subprocesses (also ``mpirun -n 2`` ones); they run in the serial
+pass, since a subprocess started inside an MPI job would try to join it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from spine_fenicsx.config import ConfigError, dumps_toml, to_dict
+from spine_fenicsx.simulations import driver as drv
+from spine_fenicsx.simulations import registry
+
+COMM = MPI.COMM_WORLD
+SERIAL = COMM.size == 1
+VENV = Path(sys.executable).parent
+#: A short isolated-disc protocol (6 steps, about 30 s serially) on a coarse disc mesh.
+TINY = """\
+[mesh]
+size_factor = 2.5
+[protocol]
+swelling_time = 20.0
+ramp_time = 5.0
+hold_time = 5.0
+dt_max_ramp = 5.0
+[output]
+plots = false
+render = false
+xdmf = false
+"""
+
+
+def _shared_tmp(tmp_path_factory, name: str) -> Path:
+    """One temporary folder for all ranks."""
+    p = str(tmp_path_factory.mktemp(name)) if COMM.rank == 0 else None
+    return Path(COMM.bcast(p, root=0))
+
+
+def _cli(*args: str, ranks: int = 1, timeout: float = 300, env: dict | None = None,
+         cwd: Path | None = None) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "spine_fenicsx", *args]
+    if ranks > 1:
+        cmd = [str(VENV / "mpirun"), "-n", str(ranks), *cmd]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, **(env or {})}, cwd=cwd)
+
+
+def _status(folder: Path) -> dict:
+    return json.loads((folder / "status.json").read_text())
+
+
+# -- the run folder -----------------------------------------------------------------------------
+
+
+def test_non_empty_out_is_refused_and_overwrite_moves_it_aside(tmp_path_factory):
+    root = _shared_tmp(tmp_path_factory, "folder")
+    out = root / "run"
+    if COMM.rank == 0:
+        out.mkdir()
+        (out / "history.csv").write_text("step\n0\n")
+    COMM.Barrier()
+    with pytest.raises(drv.RunFolderError, match="is not empty .*--resume.*--overwrite"):
+        drv.open_run_folder(out, COMM)
+    assert (out / "history.csv").read_text() == "step\n0\n"  # untouched
+    drv.open_run_folder(out, COMM, overwrite=True)
+    aside = [p for p in root.iterdir() if p.name.startswith("run.old-")]
+    assert len(aside) == 1 and (aside[0] / "history.csv").read_text() == "step\n0\n"
+    assert sorted(p.name for p in out.iterdir()) == [drv.LOCK]
+    lock = json.loads((out / drv.LOCK).read_text())
+    assert lock["pid"] == COMM.bcast(os.getpid(), root=0) and {"host", "started"} <= set(lock)
+    drv.release_lock(out, COMM)
+    COMM.Barrier()
+    assert not (out / drv.LOCK).exists()
+    with pytest.raises(drv.RunFolderError, match="exclude each other"):
+        drv.open_run_folder(out, COMM, resume=True, overwrite=True)
+
+
+def test_lock_refuses_a_live_run_and_reports_a_stale_one(tmp_path_factory, capsys):
+    import platform
+
+    out = _shared_tmp(tmp_path_factory, "lock")
+    live = {"pid": COMM.bcast(os.getpid(), root=0), "host": platform.node(), "started": "x"}
+    if COMM.rank == 0:
+        (out / drv.LOCK).write_text(json.dumps(live))
+    COMM.Barrier()
+    with pytest.raises(drv.RunFolderError, match=f"in use by a live run \\(pid {live['pid']}"):
+        drv.open_run_folder(out, COMM)
+    # A pid that is gone: a finished child process.
+    dead = None
+    if COMM.rank == 0:
+        child = subprocess.Popen(["true"])
+        child.wait()
+        dead = child.pid
+        (out / drv.LOCK).write_text(json.dumps({**live, "pid": dead}))
+    dead = COMM.bcast(dead, root=0)
+    COMM.Barrier()
+    drv.open_run_folder(out, COMM)
+    if COMM.rank == 0:
+        assert f"stale lock {out / drv.LOCK} removed (pid {dead}" in capsys.readouterr().out
+        assert json.loads((out / drv.LOCK).read_text())["pid"] == os.getpid()
+    drv.release_lock(out, COMM)
+
+
+def test_unwritable_out_is_refused(tmp_path_factory):
+    root = _shared_tmp(tmp_path_factory, "unwritable")
+    if COMM.rank == 0:
+        (root / "a_file").write_text("")
+    COMM.Barrier()
+    # (Tests may run as root, who writes anywhere: a folder below a file cannot be created.)
+    with pytest.raises(drv.RunFolderError, match="cannot be written"):
+        drv.open_run_folder(root / "a_file" / "run", COMM)
+
+
+# -- config layering ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", registry.SPINE_SIMULATIONS)
+def test_empty_user_config_equals_the_packaged_protocol(name, tmp_path_factory):
+    from spine_fenicsx.simulations import spine
+
+    root = _shared_tmp(tmp_path_factory, "layer")
+    empty, one = root / "empty.toml", root / "one.toml"
+    if COMM.rank == 0:
+        empty.write_text("")
+        one.write_text("[protocol]\nload_scale = 0.5\n")
+    COMM.Barrier()
+    packaged = spine.load_config(name)
+    assert spine.load_config(name, empty) == packaged
+    assert spine.resolve_config(name, str(empty)) == packaged
+    layered = spine.resolve_config(name, str(one))
+    assert layered.protocol.load_scale == 0.5
+    a, b = to_dict(layered), to_dict(packaged)
+    a["protocol"].pop("load_scale"), b["protocol"].pop("load_scale")
+    assert a == b  # only the named field changed: output.directory, rest, ramp... are kept
+
+
+def test_partial_time_table_keeps_the_isolated_disc_time_defaults():
+    from spine_fenicsx.simulations.isolated_disc import load_config
+
+    base = load_config()
+    for over in ({"max_steps": 1}, {"max_wall_time": 60.0}, {"dt_max": 1800.0}):
+        t = load_config(None, {"time": over}).time
+        assert t.dt_initial == base.time.dt_initial == 5.0
+        assert (t.dt_max == 1800.0) if "dt_max" in over else (t.dt_max == base.time.dt_max)
+
+
+def test_mesh_size_factor_has_one_range():
+    from spine_fenicsx.geometry.params import SIZE_FACTOR_RANGE, size_factor
+    from spine_fenicsx.simulations import spine
+
+    lo, hi = SIZE_FACTOR_RANGE
+    for bad in (0.0, 0.05, 7.0, -1.0):
+        with pytest.raises(ConfigError, match="size factor"):
+            spine.mesh_override(str(bad))
+        with pytest.raises(ValueError):
+            size_factor(bad)
+    for bad in (0.05, 7.0):
+        with pytest.raises(ConfigError, match="size_factor"):
+            spine.load_config("standing", None, {"mesh": {"size_factor": bad}})
+    assert spine.mesh_override(str(lo)) == {"size_factor": lo} and size_factor(hi) == hi
+    with pytest.raises(ConfigError, match="mesh.level"):
+        spine.mesh_override("huge")
+
+
+# -- checkpoints --------------------------------------------------------------------------------
+
+
+def _truncated_checkpoint(folder: Path) -> None:
+    np.savez(folder / "full.npz", keys=np.zeros((1000, 5)), values=np.ones(1000), t=1.0, step=1,
+             dt=1.0, mesh_hash="x")
+    data = (folder / "full.npz").read_bytes()
+    (folder / "checkpoint.npz").write_bytes(data[: len(data) // 2])
+
+
+@pytest.mark.parametrize("ranks", [1, 2])
+def test_truncated_checkpoint_is_refused_collectively(ranks, tmp_path):
+    """Read on rank 0, refused on every rank (a 2-rank run with a timeout: no rank hangs)."""
+    if not SERIAL:
+        return  # started as its own mpirun job from the serial pass
+    _truncated_checkpoint(tmp_path)
+    code = ("from mpi4py import MPI\nimport spine_fenicsx\n"
+            "from spine_fenicsx.simulations import spine_checkpoint as c\n"
+            "comm = MPI.COMM_WORLD\nmsg = ''\n"
+            f"try:\n    c.check({str(tmp_path)!r}, comm)\nexcept c.CheckpointError as e:\n    msg = str(e)\n"
+            "got = comm.gather('unreadable (BadZipFile' in msg, root=0)\n"
+            "if comm.rank == 0:\n    print('refused on', sum(got), 'of', comm.size)\n")
+    cmd = [sys.executable, "-c", code]
+    if ranks > 1:
+        cmd = [str(VENV / "mpirun"), "-n", str(ranks), *cmd]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["refused", "on", str(ranks), "of", str(ranks)], r.stdout
+
+
+def test_resume_with_truncated_checkpoint_fails_before_meshing(tmp_path):
+    if not SERIAL:
+        return
+    from spine_fenicsx.simulations.isolated_disc import load_config
+
+    (tmp_path / "tiny.toml").write_text(TINY)
+    out = tmp_path / "run"
+    out.mkdir()
+    cfg = load_config(tmp_path / "tiny.toml", {"output": {"directory": str(out)}})
+    (out / "config.toml").write_text(dumps_toml(to_dict(cfg)))
+    (out / "status.json").write_text('{"state": "interrupted"}')
+    _truncated_checkpoint(out)
+    r = _cli("run", "isolated-disc", "--config", str(tmp_path / "tiny.toml"), "--out", str(out),
+             "--resume")
+    assert r.returncode == 2
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(err) == 1 and "checkpoint" in err[0] and "unreadable" in err[0], r.stderr
+    assert "Traceback" not in r.stderr and "isolated disc:" not in r.stdout  # no meshing
+
+
+# -- resuming the isolated disc -----------------------------------------------------------------
+
+
+def test_resumed_isolated_disc_equals_the_straight_run(tmp_path_factory):
+    from spine_fenicsx.simulations.isolated_disc import IsolatedDisc, load_config
+
+    root = _shared_tmp(tmp_path_factory, "disc-resume")
+    if COMM.rank == 0:
+        (root / "tiny.toml").write_text(TINY)
+    COMM.Barrier()
+    straight = IsolatedDisc(load_config(root / "tiny.toml"), COMM)
+    r0 = straight.run(root / "straight")
+    assert r0.completed
+    cut = load_config(root / "tiny.toml", {"time": {"max_steps": 2}})
+    first = IsolatedDisc(cut, COMM).run(root / "resumed")
+    assert first.interrupted and not first.completed and len(first.steps) == 2
+    COMM.Barrier()  # rank 0 wrote status.json
+    assert _status(root / "resumed")["state"] == "interrupted"
+    again = IsolatedDisc(load_config(root / "tiny.toml"), COMM)
+    r1 = again.run(root / "resumed", resume=True)
+    assert r1.completed
+    assert [s.iterations for s in r1.steps] == [s.iterations for s in r0.steps]
+    a, b = straight.history.rows, again.history.rows
+    assert [r["step"] for r in a] == [r["step"] for r in b]
+    for col in ("t_s", "dt_s", "idp_MPa", "total_pressure_MPa", "height_change_mm",
+                "fluid_volume_mm3", "min_J"):
+        x, y = np.array([r[col] for r in a], float), np.array([r[col] for r in b], float)
+        assert np.allclose(y, x, rtol=1e-12, atol=1e-15), col
+    assert np.allclose(again.model.w.x.array, straight.model.w.x.array, rtol=1e-12, atol=1e-15)
+
+
+# -- signals ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("sig", "ranks"), [(signal.SIGINT, 1), (signal.SIGTERM, 1),
+                                            (signal.SIGINT, 2), (signal.SIGTERM, 2)])
+def test_signal_stops_after_the_step_and_the_run_resumes(sig, ranks, tmp_path):
+    """Ctrl-C / SIGTERM: status interrupted, checkpoint, exit 130 / 143; --resume continues."""
+    if not SERIAL:
+        return
+    (tmp_path / "tiny.toml").write_text(TINY)
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "spine_fenicsx", "run", "isolated-disc", "--config",
+           str(tmp_path / "tiny.toml"), "--out", str(out)]
+    if ranks > 1:
+        cmd = [str(VENV / "mpirun"), "-n", str(ranks), *cmd]
+    log = tmp_path / "log.txt"
+    with open(log, "w") as fh:
+        proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT)
+        t0 = time.time()
+        while "step   1 " not in log.read_text():
+            assert proc.poll() is None and time.time() - t0 < 240, log.read_text()
+            time.sleep(0.2)
+        # Ctrl-C in a terminal reaches mpirun, which forwards it; a batch system signals every
+        # rank: mpirun gets SIGINT, the ranks' processes SIGTERM.
+        if ranks > 1 and sig == signal.SIGTERM:
+            subprocess.run(["pkill", f"-{int(sig)}", "-P", str(_proxy_of(proc.pid))])
+        else:
+            proc.send_signal(sig)
+        rc = proc.wait(timeout=240)
+    text = log.read_text()
+    assert rc == 128 + sig, text
+    st = _status(out)
+    assert st["state"] == "interrupted" and st["signal"] == signal.Signals(sig).name, st
+    assert (out / "checkpoint.npz").is_file() and not (out / drv.LOCK).exists()
+    assert "Traceback" not in text and "Vec" not in text
+    # The interrupted run continues (one more step here, to keep the test short).
+    r = _cli("run", "isolated-disc", "--config", str(tmp_path / "tiny.toml"), "--out", str(out),
+             "--resume", "--max-steps", "1", ranks=ranks)
+    assert r.returncode == 3, r.stdout + r.stderr
+    assert "resuming" in r.stdout and _status(out)["state"] == "interrupted"
+    steps = [int(float(ln.split(",")[0])) for ln in (out / "history.csv").read_text().split()[1:]]
+    assert steps == list(range(len(steps))) and len(steps) >= 3
+
+
+def _proxy_of(mpirun_pid: int) -> int:
+    """The hydra proxy under mpirun (the parent of the rank processes)."""
+    out = subprocess.run(["pgrep", "-P", str(mpirun_pid)], capture_output=True, text=True)
+    return int(out.stdout.split()[0])
+
+
+# -- early, one-line errors ---------------------------------------------------------------------
+
+
+def test_command_line_errors_are_one_line_and_early(tmp_path):
+    if not SERIAL:
+        return
+    cases = [
+        (("run", "standing", "--mesh", "7"), "size factor must lie in [0.1, 5]"),
+        (("run", "standing", "--mesh", "0"), "size factor must lie in [0.1, 5]"),
+        (("verify", "--only", "B99", "--out", str(tmp_path / "v")), "unknown benchmark id(s) B99"),
+        (("run", "isolated-disc", "--out", str(tmp_path / "p"), "-spine_snes_type", "nonsense"),
+         "-spine_snes_type nonsense: unknown SNES type"),
+        (("run", "isolated-disc", "--out", str(tmp_path / "p"), "-spine_snes_rtol", "abc"),
+         "-spine_snes_rtol abc: expected a number"),
+        (("mesh", "--level", "-1", "--out", str(tmp_path / "m1")), "size factor in [0.1, 5]"),
+    ]
+    (tmp_path / "bad.toml").write_text("x = [\n")
+    cases.append((("mesh", "--params", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "m2")),
+                  "--params"))
+    for args, msg in cases:
+        r = _cli(*args, timeout=120)
+        assert r.returncode == 2, (args, r.stdout, r.stderr)
+        err = [ln for ln in r.stderr.splitlines() if ln.strip() and "WARN" not in ln]
+        assert err and msg in err[-1] and "Traceback" not in r.stderr, (args, r.stderr)
+    for d in ("v", "p", "m1", "m2"):
+        assert not (tmp_path / d).exists(), d  # nothing written, no empty folder left
+
+
+def test_missing_fenicsx_names_the_install():
+    """Without FEniCSx (here: no site-packages at all, only this package's source)."""
+    if not SERIAL:
+        return
+    import spine_fenicsx
+
+    src = str(Path(spine_fenicsx.__file__).parent.parent)
+    code = (f"import sys\nsys.path = [p for p in sys.path if 'site-packages' not in p] + [{src!r}]\n"
+            "from spine_fenicsx.cli import main\nsys.exit(main(['run', 'standing']))\n")
+    r = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "petsc4py" in r.stderr and "bash scripts/setup.sh" in r.stderr
+
+
+def test_version_and_dry_run(tmp_path):
+    if not SERIAL:
+        return
+    import tomllib
+
+    from spine_fenicsx import __version__
+    from spine_fenicsx.simulations import spine
+
+    r = _cli("--version", timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == f"spine-fenicsx {__version__}"
+    (tmp_path / "user.toml").write_text("[protocol]\nload_scale = 0.5\n")
+    r = _cli("run", "night-rest", "--config", str(tmp_path / "user.toml"), "--dry-run",
+             "--out", str(tmp_path / "nr"), timeout=60)
+    assert r.returncode == 0, r.stderr
+    resolved = tomllib.loads(r.stdout)
+    expect = spine.resolve_config("night-rest", str(tmp_path / "user.toml"),
+                                  out=str(tmp_path / "nr"))
+    assert resolved == tomllib.loads(dumps_toml(to_dict(expect)))
+    assert resolved["protocol"]["load_scale"] == 0.5 and not (tmp_path / "nr").exists()
+    r = _cli("run", "--help", timeout=60)
+    assert "130" in r.stdout and "143" in r.stdout and "--overwrite" in r.stdout
+
+
+# -- structure ----------------------------------------------------------------------------------
+
+
+def test_studies_do_not_import_cli_and_names_come_from_the_registry():
+    import spine_fenicsx
+    from spine_fenicsx import cli
+    from spine_fenicsx.simulations import spine, spine_report
+
+    pkg = Path(spine_fenicsx.__file__).parent
+    for f in (pkg / "studies").glob("*.py"):
+        assert "spine_fenicsx.cli" not in f.read_text(), f
+    assert cli.SIMULATIONS == registry.SIMULATIONS
+    assert spine.SIMULATIONS == registry.SPINE_SIMULATIONS
+    assert spine_report.SIMULATIONS == registry.SPINE_PROTOCOLS
