@@ -15,7 +15,7 @@ A study sees a simulation only through a :class:`Simulation` record in a small r
   it, and ``unavailable`` says why a standard name is missing (``cce_scale`` on the disc).
 
 The isolated disc and the four full-spine simulations (``standing``, ``standing-no-muscles``,
-``night-rest``, ``standing-after-rest`` of ``simulations/spine.py``) are registered here, on first
+``night-rest``, ``standing-after-rest`` of ``simulations/spine/``) are registered here, on first
 use (:data:`_BUILTIN`), with :func:`driver_simulation`: any driver that follows the IsolatedDisc
 pattern (``Driver(cfg, comm).run(out)`` writing ``summary.json`` and a history, and a
 ``load_config(path, overrides)``) is one call::
@@ -578,7 +578,7 @@ def _register_isolated_disc() -> None:
 
 
 def _register_spine() -> None:
-    """The four full-spine simulations of ``simulations/spine.py`` (registered on first use)."""
+    """The full-spine simulations of ``simulations/spine/`` (registered on first use)."""
     from spine_fenicsx.geometry import DISCS, MESH_LEVELS, VERTEBRAE
     from spine_fenicsx.materials import _read_csv
     from spine_fenicsx.simulations import spine
@@ -602,7 +602,7 @@ def _register_spine() -> None:
                 name,
                 spine.SpineSimulation,
                 load,
-                # cce_scale and sigma0 map to MusclesConfig (spine.py).
+                # cce_scale and sigma0 map to MusclesConfig (simulations/spine/config.py).
                 parameters={
                     **disc_parameters("materials"),
                     **(
