@@ -312,6 +312,47 @@ def test_signal_stops_after_the_step_and_the_run_resumes(sig, ranks, tmp_path):
     assert steps == list(range(len(steps))) and len(steps) >= 3
 
 
+def test_second_ctrl_c_aborts_at_once_and_leaves_a_consistent_folder(tmp_path):
+    if not SERIAL:
+        return
+    (tmp_path / "tiny.toml").write_text(TINY)
+    out = tmp_path / "run"
+    log = tmp_path / "log.txt"
+    with open(log, "w") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "spine_fenicsx", "run", "isolated-disc",
+                                 "--config", str(tmp_path / "tiny.toml"), "--out", str(out)],
+                                stdout=fh, stderr=subprocess.STDOUT)
+        t0 = time.time()
+        while "step   1 " not in log.read_text():
+            assert proc.poll() is None and time.time() - t0 < 240, log.read_text()
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.5)  # a step takes seconds: the second one arrives during the next step
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=120)
+    text = log.read_text()
+    assert rc == 130 and "aborted" in text, text
+    st = _status(out)
+    assert st["state"] == "interrupted" and "aborted by a second SIGINT" in st["reason"], st
+    assert not (out / drv.LOCK).exists()
+    # The folder is consistent: the checkpoint loads, and --resume continues from it.
+    r = _cli("run", "isolated-disc", "--config", str(tmp_path / "tiny.toml"), "--out", str(out),
+             "--resume", "--max-steps", "1")
+    assert r.returncode == 3 and "resuming" in r.stdout, r.stdout + r.stderr
+
+
+def test_rom_refuses_a_non_empty_out_before_meshing(tmp_path):
+    if not SERIAL:
+        return
+    out = tmp_path / "rom"
+    out.mkdir()
+    (out / "rom.md").write_text("old report\n")
+    r = _cli("run", "rom", "--mesh", "coarse", "--case", "flexion", "--out", str(out),
+             timeout=120)
+    assert r.returncode == 2 and "is not empty" in r.stderr and "--resume" in r.stderr, r.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["rom.md"]
+
+
 def _proxy_of(mpirun_pid: int) -> int:
     """The hydra proxy under mpirun (the parent of the rank processes)."""
     out = subprocess.run(["pgrep", "-P", str(mpirun_pid)], capture_output=True, text=True)
