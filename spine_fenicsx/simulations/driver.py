@@ -199,6 +199,8 @@ def open_run_folder(
             msg = ("", _prepare(path, resume, overwrite, must_exist))
         except RunFolderError as e:
             msg = (str(e), "")
+        except OSError as e:  # anything else on rank 0 must still reach the bcast
+            msg = (f"output folder {str(path)!r}: {e}", "")
     err, notes = comm.bcast(msg, root=0)
     if err:
         raise RunFolderError(err)
@@ -241,9 +243,13 @@ class StopSignals:
     lock, and the process exits with 128 + the signal number.
     """
 
-    def __init__(self, comm: MPI.Comm, folder: Path | None = None) -> None:
+    def __init__(self, comm: MPI.Comm, folder: Path | None = None,
+                 lock_folder: Path | None = None) -> None:
         self.comm = comm
+        #: Where status.json goes (rom: the current case's folder).
         self.folder = folder
+        #: Where run.lock is (rom: the top folder of the cases).
+        self.lock_folder = lock_folder if lock_folder is not None else folder
         self.received = 0
         self._deferred = False
         self._old: dict[int, Any] = {}
@@ -258,23 +264,30 @@ class StopSignals:
             self._abort(signum)
         self.received = signum
         if self.comm.rank == 0:
-            print(f"\n{name} received: the run stops after the current step, with its "
-                  "checkpoint (send it again to abort at once)", file=sys.stderr, flush=True)
+            os.write(2, f"\n{name} received: the run stops after the current step, with its "
+                        "checkpoint (send it again to abort at once)\n".encode())
 
     def _abort(self, signum: int) -> None:
         name = _SIGNAL_NAMES.get(signum, str(signum))
         if self.comm.rank == 0 and self.folder is not None:
             try:
+                resumable = (Path(self.folder) / "checkpoint.npz").is_file()
                 write_status(self.folder, "interrupted", signal=name,
                              reason=f"aborted by a second {name} during a step; the checkpoint "
-                             "and history rows up to the last accepted step are kept",
-                             t_end=self.t_done)
-                release_lock(self.folder, self.comm)
-                print(f"\n{name} again: aborted. Continue with --resume (same --out)",
-                      file=sys.stderr, flush=True)
-            except OSError:
+                             "and history rows up to the last accepted step are kept"
+                             if resumable else f"aborted by a second {name} before the first "
+                             "checkpoint: nothing to resume", t_end=self.t_done)
+                if self.lock_folder is not None:
+                    release_lock(self.lock_folder, self.comm)
+                hint = ("Continue with --resume (same --out)" if resumable
+                        else "Start again with --overwrite")
+                os.write(2, f"\n{name} again: aborted. {hint}\n".encode())
+            except Exception:  # noqa: BLE001 - never raise out of a signal handler
                 pass
-        sys.stdout.flush()
+        try:
+            sys.stdout.flush()
+        except Exception:  # noqa: BLE001 - a re-entrant flush: exit anyway
+            pass
         os._exit(128 + signum)
 
     @contextmanager
@@ -463,6 +476,34 @@ def row_step(r: dict[str, Any]) -> StepInfo:
                     wall_time=0.0, phase=str(r["phase"]))
 
 
+
+
+def interrupted_in_setup(folder: Path, comm: MPI.Comm, signals: StopSignals) -> int:
+    """A signal outside the stepping (set-up, or the plots after it): mark the folder, return the code.
+
+    A status already written by the run (completed, interrupted, stopped) is kept.
+    """
+    sig = signals.received or int(signal.SIGINT)
+    name = _SIGNAL_NAMES.get(sig, str(sig))
+    if comm.rank == 0:
+        try:
+            st = Path(folder) / "status.json"
+            state = json.loads(st.read_text()).get("state") if st.is_file() else None
+            if state in (None, "running"):
+                write_status(folder, "interrupted", signal=name,
+                             reason=f"{name} during the set-up (meshing, form compilation), "
+                             "before the first step: nothing was computed; run again "
+                             "(--overwrite)")
+                print(f"\n{name}: stopped during the set-up, before the first step",
+                      file=sys.stderr, flush=True)
+            else:
+                print(f"\n{name}: stopped after the run ({state}), during its plots",
+                      file=sys.stderr, flush=True)
+        except (OSError, ValueError):
+            pass
+    return 128 + sig
+
+
 __all__ = [
     "EXIT_CODES",
     "Resumed",
@@ -472,24 +513,9 @@ __all__ = [
     "dt_max_schedule",
     "exit_code",
     "finish",
+    "interrupted_in_setup",
     "open_run_folder",
     "release_lock",
     "row_step",
     "run_loop",
 ]
-
-
-def interrupted_in_setup(folder: Path, comm: MPI.Comm, signals: StopSignals) -> int:
-    """A signal before the first step (meshing, compilation): mark the folder, return the code."""
-    sig = signals.received or int(signal.SIGINT)
-    name = _SIGNAL_NAMES.get(sig, str(sig))
-    if comm.rank == 0:
-        try:
-            write_status(folder, "interrupted", signal=name,
-                         reason=f"{name} during the set-up (meshing, form compilation), before "
-                         "the first step: nothing was computed; run again (--overwrite)")
-        except OSError:
-            pass
-        print(f"\n{name}: stopped during the set-up, before the first step", file=sys.stderr,
-              flush=True)
-    return 128 + sig

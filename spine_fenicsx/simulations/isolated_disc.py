@@ -54,8 +54,7 @@ from spine_fenicsx.simulations import spine_checkpoint as ckpt  # noqa: E402
 from spine_fenicsx.timestepping import RunResult, StepInfo  # noqa: E402
 
 _MATS = disc_materials()
-#: Config keys that may differ between an interrupted run and its resumption.
-RESUME_FREE = frozenset({"time.max_steps", "time.max_wall_time", "output.directory"})
+RESUME_FREE = rs.RESUME_FREE
 
 
 @dataclass(frozen=True)
@@ -261,9 +260,7 @@ class IsolatedDisc:
         self.folder = folder
         resumed = None
         if resume:
-            rs.check_resume_config(folder.path, cfg, comm, RESUME_FREE)
-            c = ckpt.read(folder.path, self.model, self.mesh_hash, comm)
-            resumed = drv.Resumed(c.t, c.step, c.dt)
+            resumed = rs.resume_state(folder.path, cfg, self.model, self.mesh_hash, comm)
         suffix = f"-resume-{resumed.step}" if resumed else ""
         folder.write_config(cfg)
         folder.write_provenance(

@@ -76,6 +76,21 @@ def require_resumable(folder: Path, comm: MPI.Comm, checkpoint_file: str = "chec
         raise ResumeError(msg)
 
 
+#: Config keys that may differ between an interrupted run and its resumption.
+RESUME_FREE = frozenset({"time.max_steps", "time.max_wall_time", "output.directory"})
+
+
+def resume_state(folder: Path, cfg: Any, model: Any, mesh_hash: str, comm: MPI.Comm) -> Resumed:
+    """Restore the folder's own checkpoint into ``model``; refuse another configuration."""
+    from spine_fenicsx.simulations import spine_checkpoint as ckpt
+
+    check_resume_config(folder, cfg, comm, RESUME_FREE)
+    c = ckpt.read(folder, model, mesh_hash, comm)
+    if not c.dt > 0:
+        raise ResumeError(f"cannot resume: {c.path} has no step size (dt = {c.dt})")
+    return Resumed(c.t, c.step, c.dt)
+
+
 def open_history(path: Path, columns: Sequence[str], comm: MPI.Comm, resumed: Resumed | None):
     """A :class:`~spine_fenicsx.output.CSVHistory`, continued up to the checkpoint's step."""
     from spine_fenicsx.output import CSVHistory
@@ -96,5 +111,5 @@ def resolve_restart(cfg_data: dict, out: str | None) -> None:
             proto["restart_from"] = str(cand)
 
 
-__all__ = ["ResumeError", "check_resume_config", "flat", "open_history", "require_resumable",
+__all__ = ["RESUME_FREE", "ResumeError", "resume_state", "check_resume_config", "flat", "open_history", "require_resumable",
            "resolve_restart"]

@@ -355,10 +355,12 @@ def run_rom(
         return drv.EXIT_INPUT
     sm = None
     code = drv.EXIT_DONE
-    signals = drv.StopSignals(comm, root)
+    signals = drv.StopSignals(comm, root, lock_folder=root)
     try:
         with signals.installed():
             for case, cfg in cfgs.items():
+                if signals.check():  # a signal during the last step of the previous case
+                    return 128 + signals.received if signals.received else drv.EXIT_INPUT
                 folder = Path(cfg.output.directory)
                 if _completed_same(folder, cfg, comm):
                     log0(comm, f"rom: {case} already completed in {folder} (not run again)")
@@ -375,7 +377,7 @@ def run_rom(
                 signals.folder = folder
                 sim = S.SpineSimulation(cfg, comm, spine_mesh=sm, resume=again)
                 res = sim.run(signals=signals)
-                if res.signal:
+                if res.interrupted:  # a signal, or time.max_steps / max_wall_time of a config
                     return drv.exit_code(res)
                 if not res.completed:
                     code = drv.EXIT_SOLVER

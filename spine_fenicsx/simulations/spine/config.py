@@ -248,7 +248,7 @@ def quick_overrides(name: str) -> dict:
 
 
 #: Config keys that may differ between an interrupted run and its resumption.
-RESUME_FREE = frozenset({"time.max_steps", "time.max_wall_time", "output.directory"})
+RESUME_FREE = rs.RESUME_FREE
 
 
 def resolve_config(

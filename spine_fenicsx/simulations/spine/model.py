@@ -428,6 +428,10 @@ class SpineModel:
     def restore(self) -> None:  # noqa: D102
         self.model.restore()
 
+    def release(self) -> None:
+        """Free the PETSc/MUMPS objects of the solver (collective)."""
+        self.model.release()
+
     # -- measurements ---------------------------------------------------------------------------
     def _measures(self) -> None:
         md = self.model

@@ -262,11 +262,7 @@ class SpineSimulation:
 
     def _resume_state(self, folder: RunFolder) -> drv.Resumed:
         """Restore the folder's own checkpoint; refuse a folder run with another configuration."""
-        rs.check_resume_config(folder.path, self.cfg, self.comm, RESUME_FREE)
-        c = ckpt.read(folder.path, self.spine.model, self.mesh_hash, self.comm)
-        if not c.dt > 0:
-            raise ckpt.CheckpointError(f"cannot resume: {c.path} has no step size (dt = {c.dt})")
-        return drv.Resumed(c.t, c.step, c.dt)
+        return rs.resume_state(folder.path, self.cfg, self.spine.model, self.mesh_hash, self.comm)
 
     def summary(self, hist: CSVHistory, result: RunResult, wall: float) -> dict[str, Any]:
         """The summary.json content: inputs, mesh size, end values per level, muscle forces."""
