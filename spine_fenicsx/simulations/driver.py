@@ -380,7 +380,7 @@ def run_loop(
     signals: StopSignals | None,
     resumed: Resumed | None = None,
     dt_first: float | None = None,
-    history_steps: Callable[[int], list[StepInfo]] | None = None,
+    history: Any = None,
     close: Sequence[Any] = (),
 ) -> tuple[RunResult, float]:
     """Step a model through its schedule, writing the run folder as it goes (collective).
@@ -397,7 +397,8 @@ def run_loop(
         signals: the run's :class:`StopSignals` (stop requests are checked after each step).
         resumed: continue exactly from a checkpoint: time, step index, next step size.
         dt_first: the first step size of a new run, if not ``time_cfg.dt_initial``.
-        history_steps: for a resumed run, the steps 1..k already in the history (for totals).
+        history: the run's :class:`~spine_fenicsx.output.CSVHistory` (a resumed run counts the
+            steps 1..k already in it into the totals).
         close: objects with ``close()`` (histories, writers), closed after the stepping.
 
     Returns:
@@ -440,9 +441,10 @@ def run_loop(
     else:
         result = stepper.run(t0, schedule.t_end, milestones=marks)
     model.release()  # free PETSc/MUMPS memory before plots, renders, the next run
-    if resumed is not None and history_steps is not None:
+    if resumed is not None and history is not None:
         # Steps and Newton counts of the whole run, not only of this invocation.
-        result.steps = history_steps(resumed.step) + result.steps
+        done = [row_step(r) for r in history.rows if 1 <= r["step"] <= resumed.step]
+        result.steps = done + result.steps
     for c in close:
         if c is not None:
             c.close()

@@ -356,7 +356,7 @@ class IsolatedDisc:
             checkpoint=checkpoint,
             signals=signals,
             resumed=resumed,
-            history_steps=lambda k: [drv.row_step(r) for r in hist.rows if 1 <= r["step"] <= k],
+            history=hist,
             close=[hist, writer],
         )
         self.result = result

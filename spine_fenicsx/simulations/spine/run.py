@@ -208,7 +208,7 @@ class SpineSimulation:
             signals=signals,
             resumed=resumed,
             dt_first=dt_first,
-            history_steps=lambda k: [drv.row_step(r) for r in hist.rows if 1 <= r["step"] <= k],
+            history=hist,
             close=[hist, fhist, writer, lwriter],
         )
         self.history = hist
