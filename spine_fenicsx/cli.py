@@ -257,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         if argv and argv[0] == "rom-report":
             return _delegate("spine_fenicsx.simulations.rom", "rom_report_command", argv[1:])
         if argv and argv[0] == "report":
-            return _delegate("spine_fenicsx.simulations.spine_report", "report_command",
+            return _delegate("spine_fenicsx.simulations.spine.report", "report_command",
                              argv[1:])
         if argv and argv[0] in ("refine", "sweep"):
             ours, petsc = split_petsc(argv[1:])

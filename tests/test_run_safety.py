@@ -87,12 +87,14 @@ def test_non_empty_out_is_refused_and_overwrite_moves_it_aside(tmp_path_factory)
     with pytest.raises(drv.RunFolderError, match="is not empty .*--resume.*--overwrite"):
         drv.open_run_folder(out, COMM)
     assert (out / "history.csv").read_text() == "step\n0\n"  # untouched
+    COMM.Barrier()  # every rank has looked before rank 0 moves the folder
     drv.open_run_folder(out, COMM, overwrite=True)
     aside = [p for p in root.iterdir() if p.name.startswith("run.old-")]
     assert len(aside) == 1 and (aside[0] / "history.csv").read_text() == "step\n0\n"
     assert sorted(p.name for p in out.iterdir()) == [drv.LOCK]
     lock = json.loads((out / drv.LOCK).read_text())
     assert lock["pid"] == COMM.bcast(os.getpid(), root=0) and {"host", "started"} <= set(lock)
+    COMM.Barrier()  # every rank has read the lock before rank 0 removes it
     drv.release_lock(out, COMM)
     COMM.Barrier()
     assert not (out / drv.LOCK).exists()
@@ -431,7 +433,8 @@ def test_version_and_dry_run(tmp_path):
 def test_studies_do_not_import_cli_and_names_come_from_the_registry():
     import spine_fenicsx
     from spine_fenicsx import cli
-    from spine_fenicsx.simulations import spine, spine_report
+    from spine_fenicsx.simulations import spine
+    from spine_fenicsx.simulations.spine import report as spine_report
 
     pkg = Path(spine_fenicsx.__file__).parent
     for f in (pkg / "studies").glob("*.py"):

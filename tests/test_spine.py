@@ -415,7 +415,7 @@ def test_report_gathers_the_four_runs(runs, spine_root, tmp_path_factory):
     """spine-fenicsx report: one table and one page of figures from the four run folders."""
     import csv
 
-    from spine_fenicsx.simulations.spine_report import report_command
+    from spine_fenicsx.simulations.spine.report import report_command
 
     out = Path(_tmp(tmp_path_factory, "report"))
     assert report_command(["--results", str(spine_root), "--out", str(out)]) == 0
@@ -447,7 +447,7 @@ def test_report_gathers_the_four_runs(runs, spine_root, tmp_path_factory):
 
 
 def test_report_without_runs_fails_clearly(tmp_path_factory, capsys):
-    from spine_fenicsx.simulations.spine_report import report_command
+    from spine_fenicsx.simulations.spine.report import report_command
 
     out = Path(_tmp(tmp_path_factory, "noreport"))
     assert report_command(["--results", str(out), "--out", str(out / "r")]) == 2

@@ -248,7 +248,7 @@ def write_rom_report(
 
 def plot_rom(curves: dict[str, dict[str, Any]], refs: list[dict[str, Any]], path: Path) -> Path:
     """Moment–rotation curves per level (top), IDP and facet force against the moment (bottom)."""
-    from spine_fenicsx.simulations.spine_plots import _plt
+    from spine_fenicsx.simulations.spine.plots import _plt
 
     plt = _plt()
     fig, ax = plt.subplots(3, 3, figsize=(13, 11))

@@ -217,7 +217,7 @@ class SpineSimulation:
         folder.write_json("summary.json", summary)
         drv.finish(comm, folder, result, wall)
         if cfg.output.plots and comm.rank == 0:
-            from spine_fenicsx.simulations import spine_plots
+            from spine_fenicsx.simulations.spine import plots as spine_plots
 
             spine_plots.plot_all(self, folder.path)
         if cfg.output.render:

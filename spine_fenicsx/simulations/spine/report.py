@@ -22,7 +22,7 @@ import numpy as np
 from spine_fenicsx.geometry import DISCS, VERTEBRAE
 from spine_fenicsx.output import read_csv_rows
 from spine_fenicsx.simulations.registry import SPINE_PROTOCOLS as SIMULATIONS  # noqa: E402
-from spine_fenicsx.simulations.spine_plots import LEVEL_NAMES, _plt, invivo_ranges
+from spine_fenicsx.simulations.spine.plots import LEVEL_NAMES, _plt, invivo_ranges
 
 #: The local muscles whose night-time active forces docs/model.md §7.3 asks for.
 LOCAL_GROUPS = ("MF", "LTpL", "ILpL")
