@@ -480,6 +480,31 @@ def row_step(r: dict[str, Any]) -> StepInfo:
 
 
 
+def guarded_run(
+    label: str, folder: Path, comm: MPI.Comm, go: Callable[[StopSignals], RunResult]
+) -> int:
+    """Run ``go(signals)`` with the signal handlers installed; the exit code (collective).
+
+    A ConfigError (e.g. a checkpoint that does not match the mesh) is one line on rank 0 and
+    exit 2; a signal during the set-up marks the folder; the lock is released on every path.
+    """
+    signals = StopSignals(comm, folder)
+    try:
+        with signals.installed():
+            result = go(signals)
+    except ConfigError as e:
+        if comm.rank == 0:
+            print(f"spine-fenicsx run {label}: {e}", file=sys.stderr, flush=True)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        return interrupted_in_setup(folder, comm, signals)
+    finally:
+        release_lock(folder, comm)
+    if comm.rank == 0:
+        print(f"summary: {Path(folder) / 'summary.json'}", flush=True)
+    return exit_code(result)
+
+
 def interrupted_in_setup(folder: Path, comm: MPI.Comm, signals: StopSignals) -> int:
     """A signal outside the stepping (set-up, or the plots after it): mark the folder, return the code.
 
@@ -515,6 +540,7 @@ __all__ = [
     "dt_max_schedule",
     "exit_code",
     "finish",
+    "guarded_run",
     "interrupted_in_setup",
     "open_run_folder",
     "release_lock",

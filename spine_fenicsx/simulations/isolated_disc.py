@@ -439,35 +439,20 @@ def run_isolated_disc(args: Any, comm: MPI.Comm = MPI.COMM_WORLD) -> int:
 
     from spine_fenicsx.config import ConfigError
 
-    def fail(e: Exception) -> int:
-        if comm.rank == 0:
-            print(f"spine-fenicsx run isolated-disc: {e}", file=sys.stderr, flush=True)
-        return drv.EXIT_INPUT
-
     try:
         cfg = load_config(args.config, disc_overrides(args))
         folder = Path(cfg.output.directory)
         if args.resume:
-            rs.require_resumable(folder, comm)
-            rs.check_resume_config(folder, cfg, comm, RESUME_FREE)
-            ckpt.check(folder, comm)
+            rs.check_resumable(folder, cfg, comm)
         drv.open_run_folder(folder, comm, resume=args.resume, overwrite=args.overwrite)
     except ConfigError as e:
-        return fail(e)
-    signals = drv.StopSignals(comm, folder)
-    try:
-        with signals.installed():
-            sim = IsolatedDisc(cfg, comm)
-            result = sim.run(resume=args.resume, signals=signals)
-    except ConfigError as e:
-        return fail(e)
-    except KeyboardInterrupt:
-        return drv.interrupted_in_setup(folder, comm, signals)
-    finally:
-        drv.release_lock(folder, comm)
-    if comm.rank == 0:
-        print(f"summary: {folder / 'summary.json'}", flush=True)
-    return drv.exit_code(result)
+        if comm.rank == 0:
+            print(f"spine-fenicsx run isolated-disc: {e}", file=sys.stderr, flush=True)
+        return drv.EXIT_INPUT
+    return drv.guarded_run(
+        "isolated-disc", folder, comm,
+        lambda signals: IsolatedDisc(cfg, comm).run(resume=args.resume, signals=signals),
+    )
 
 
 def quick_overrides(swelling: float, hold: float) -> dict:

@@ -91,6 +91,19 @@ def resume_state(folder: Path, cfg: Any, model: Any, mesh_hash: str, comm: MPI.C
     return Resumed(c.t, c.step, c.dt)
 
 
+def check_resumable(folder: Path, cfg: Any, comm: MPI.Comm) -> None:
+    """Everything ``--resume`` needs, checked before meshing.
+
+    An unfinished run of this configuration with a readable checkpoint; ResumeError or
+    CheckpointError otherwise.
+    """
+    from spine_fenicsx.simulations import spine_checkpoint as ckpt
+
+    require_resumable(folder, comm)
+    check_resume_config(folder, cfg, comm, RESUME_FREE)
+    ckpt.check(folder, comm)
+
+
 def open_history(path: Path, columns: Sequence[str], comm: MPI.Comm, resumed: Resumed | None):
     """A :class:`~spine_fenicsx.output.CSVHistory`, continued up to the checkpoint's step."""
     from spine_fenicsx.output import CSVHistory
@@ -111,5 +124,5 @@ def resolve_restart(cfg_data: dict, out: str | None) -> None:
             proto["restart_from"] = str(cand)
 
 
-__all__ = ["RESUME_FREE", "ResumeError", "resume_state", "check_resume_config", "flat", "open_history", "require_resumable",
+__all__ = ["RESUME_FREE", "ResumeError", "check_resumable", "resume_state", "check_resume_config", "flat", "open_history", "require_resumable",
            "resolve_restart"]

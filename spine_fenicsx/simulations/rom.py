@@ -367,9 +367,7 @@ def run_rom(
                     continue
                 again = resume and _has_files(folder, comm)
                 if again:  # an interrupted case continues; anything else is refused
-                    rs.require_resumable(folder, comm)
-                    rs.check_resume_config(folder, cfg, comm, S.RESUME_FREE)
-                    ckpt.check(folder, comm)
+                    rs.check_resumable(folder, cfg, comm)
                 if sm is None:
                     sm = build_spine_mesh(cfg.mesh.spec(), comm=comm)
                 log0(comm, f"rom: load case {case}, {cfg.protocol.moment:g} N·m in "

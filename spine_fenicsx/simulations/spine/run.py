@@ -34,7 +34,6 @@ from spine_fenicsx.simulations import driver as drv  # noqa: E402
 from spine_fenicsx.simulations import resume as rs  # noqa: E402
 from spine_fenicsx.simulations import spine_checkpoint as ckpt  # noqa: E402
 from spine_fenicsx.simulations.spine.config import (  # noqa: E402
-    RESUME_FREE,
     SpineConfig,
     resolve_config,
 )
@@ -368,9 +367,7 @@ def run_simulation(
         cfg = resolve_config(name, config, mesh, out, quick, max_steps, max_wall_time)
         folder = Path(cfg.output.directory)
         if resume:
-            rs.require_resumable(folder, comm)
-            rs.check_resume_config(folder, cfg, comm, RESUME_FREE)
-            ckpt.check(folder, comm)
+            rs.check_resumable(folder, cfg, comm)
         if cfg.protocol.restart_from:
             ckpt.check(cfg.protocol.restart_from, comm)
         drv.open_run_folder(folder, comm, resume=resume, overwrite=overwrite)
@@ -378,21 +375,9 @@ def run_simulation(
         if comm.rank == 0:
             print(f"spine-fenicsx run {name}: {e}", file=sys.stderr, flush=True)
         return drv.EXIT_INPUT
-    signals = drv.StopSignals(comm, folder)
-    try:
-        with signals.installed():
-            sim = SpineSimulation(cfg, comm, resume=resume)
-            result = sim.run(signals=signals)
-    except ConfigError as e:
-        if comm.rank == 0:
-            print(f"spine-fenicsx run {name}: {e}", file=sys.stderr, flush=True)
-        return drv.EXIT_INPUT
-    except KeyboardInterrupt:
-        return drv.interrupted_in_setup(folder, comm, signals)
-    finally:
-        drv.release_lock(folder, comm)
-    if comm.rank == 0:
-        print(f"summary: {sim.folder.path / 'summary.json'}", flush=True)
-    return drv.exit_code(result)
+    return drv.guarded_run(
+        name, folder, comm,
+        lambda signals: SpineSimulation(cfg, comm, resume=resume).run(signals=signals),
+    )
 
 
