@@ -65,6 +65,23 @@ CONFIGS: dict[str, dict[str, object]] = {
         "ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"},
     "gmres + cholesky (MUMPS LDL^T)": {
         "ksp_type": "gmres", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"},
+    # Domain decomposition by tissue (2026-12-18): each vertebra's bone nodes (body, endplates,
+    # posterior elements; the nodes of its bony interfaces included) one block, everything else
+    # (discs, cartilage, pressure) one block, each factorised by MUMPS; around them a coarse solve
+    # on the six rigid modes of L3, L4 and L5 (coarse, blocks, coarse). "gs": the blocks one after
+    # the other (block Gauss-Seidel); "jacobi": all at once.
+    "fgmres + coarse(vertebra modes) + tissue blocks gs (LU)": {
+        "ksp_type": "fgmres", "pc_type": "composite", "blocks": "multiplicative"},
+    "fgmres + coarse(vertebra modes) + tissue blocks jacobi (LU)": {
+        "ksp_type": "fgmres", "pc_type": "composite", "blocks": "additive"},
+    "fgmres + tissue blocks gs (LU), no coarse space": {
+        "ksp_type": "fgmres", "pc_type": "fieldsplit", "blocks": "multiplicative"},
+    # the same blocks as overlapping Schwarz subdomains (restricted additive Schwarz, PCASM; the
+    # blocks of each rank's owned rows grown by `overlap` layers of the matrix graph)
+    "fgmres + coarse(vertebra modes) + tissue blocks RAS overlap 1 (LU)": {
+        "ksp_type": "fgmres", "pc_type": "composite", "blocks": "asm", "overlap": 1},
+    "fgmres + coarse(vertebra modes) + tissue blocks RAS overlap 3 (LU)": {
+        "ksp_type": "fgmres", "pc_type": "composite", "blocks": "asm", "overlap": 3},
 }
 KRYLOV = {"ksp_rtol": 1e-8, "ksp_atol": 0.0, "ksp_max_it": 400, "ksp_gmres_restart": 200}
 
@@ -198,6 +215,125 @@ class TwoLevel:
         res.destroy()
 
 
+def coarse_operator(A, Z: np.ndarray, comm) -> np.ndarray:
+    """Zᵀ A Z (replicated on every rank) for the columns of Z (rows: this rank's owned rows)."""
+    x = A.createVecRight()
+    y = A.createVecLeft()
+    AZ = np.empty_like(Z)
+    for j in range(Z.shape[1]):
+        x.setArray(Z[:, j])
+        A.mult(x, y)
+        AZ[:, j] = y.getArray()
+    x.destroy()
+    y.destroy()
+    return np.array(comm.allreduce(Z.T @ AZ))
+
+
+class Coarse:
+    """A Python PC: the Galerkin coarse solve x = Z (Zᵀ A Z)⁻¹ Zᵀ b on the columns of Z."""
+
+    def __init__(self, A, Z: np.ndarray, comm) -> None:
+        self.Z, self.comm = Z, comm
+        self.E = coarse_operator(A, Z, comm)
+
+    def setUp(self, pc) -> None:  # noqa: N802, D102
+        pass
+
+    def apply(self, pc, b, x) -> None:  # noqa: D102
+        r = np.array(self.comm.allreduce(self.Z.T @ b.getArray(readonly=True)))
+        x.setArray(self.Z @ np.linalg.solve(self.E, r))
+
+
+def tissue_blocks(sp, lo: int, hi: int, comm):
+    """Index sets of the tissue blocks: per vertebra (L3, L4, L5, S1) the global dofs of the
+    nodes of its bone cells, then all other dofs (soft tissue and pressure); and the rigid modes
+    of L3, L4, L5 on their bone nodes (columns; rows: this rank's owned rows)."""
+    from petsc4py import PETSc
+
+    from spine_fenicsx.geometry.params import VERTEBRAE
+    from spine_fenicsx.simulations.spine.model import _body
+
+    nodes = sp.nodes
+    taken = np.zeros(hi - lo, dtype=bool)
+    blocks, cols = [], []
+    for v in (*VERTEBRAE, "S1"):
+        regions = ["S1_bone"] if v == "S1" else [*_body(v), f"{v}_posterior"]
+        rows = sp._owned_rows(regions)
+        rows = rows[~taken[nodes.glob[rows, 0] - lo]]  # a node on two bones goes to the first
+        g = nodes.glob[rows]
+        taken[(g - lo).ravel()] = True
+        blocks.append((v, np.sort(g.ravel())))
+        if v == "S1":
+            continue
+        X = nodes.coords[rows]
+        n = comm.allreduce(len(X))
+        c = comm.allreduce(X.sum(axis=0)) / max(n, 1)
+        for k in range(3):
+            col = np.zeros(hi - lo)
+            col[g[:, k] - lo] = 1.0
+            cols.append(col)
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = 1.0
+            r = np.cross(e[None, :], X - c)  # (n, 3)
+            col = np.zeros(hi - lo)
+            col[(g - lo).ravel()] = r.ravel()
+            cols.append(col)
+    blocks.append(("soft", lo + np.flatnonzero(~taken)))
+    ises = [(name, PETSc.IS().createGeneral(idx.astype(PETSc.IntType), comm=comm))
+            for name, idx in blocks]
+    return ises, np.column_stack(cols)
+
+
+def setup_tissue_blocks(pc, A, sp, kind: str, coarse: bool, comm, overlap: int = 0) -> None:
+    """Make ``pc`` the tissue-block preconditioner (with the coarse space around it if
+    ``coarse``); every block is factorised by MUMPS."""
+    from petsc4py import PETSc
+
+    lo, hi = A.getOwnershipRange()
+    ises, Z = tissue_blocks(sp, lo, hi, comm)
+    opts = PETSc.Options()
+    if coarse:
+        pc.setType("composite")
+        pc.setCompositeType(PETSc.PC.CompositeType.MULTIPLICATIVE)
+        for t in ("python", "asm" if kind == "asm" else "fieldsplit", "python"):
+            pc.addCompositePCType(t)
+        pc.setOperators(A)
+        ctx = Coarse(A, Z, comm)
+        for i in (0, 2):
+            sub = pc.getCompositePC(i)
+            sub.setOperators(A)
+            sub.setPythonContext(ctx)
+        fs = pc.getCompositePC(1)
+        fs.setOperators(A)
+    else:
+        fs = pc
+        fs.setType("fieldsplit")
+    if kind == "asm":
+        prefix = fs.getOptionsPrefix() or ""
+        fs.setASMLocalSubdomains(len(ises), [i for _, i in ises])
+        fs.setASMOverlap(overlap)
+        opts[f"{prefix}sub_ksp_type"] = "preonly"
+        opts[f"{prefix}sub_pc_type"] = "lu"
+        opts[f"{prefix}sub_pc_factor_mat_solver_type"] = "mumps"
+        fs.setFromOptions()
+        if comm.rank == 0:
+            print(f"# tissue subdomains per rank: {len(ises)}, overlap {overlap}", flush=True)
+        return
+    fs.setFieldSplitIS(*ises)
+    fs.setFieldSplitType(PETSc.PC.CompositeType.MULTIPLICATIVE if kind == "multiplicative"
+                         else PETSc.PC.CompositeType.ADDITIVE)
+    prefix = fs.getOptionsPrefix() or ""
+    for name, _ in ises:
+        opts[f"{prefix}fieldsplit_{name}_ksp_type"] = "preonly"
+        opts[f"{prefix}fieldsplit_{name}_pc_type"] = "lu"
+        opts[f"{prefix}fieldsplit_{name}_pc_factor_mat_solver_type"] = "mumps"
+    fs.setFromOptions()
+    if comm.rank == 0:
+        sizes = ", ".join(f"{n} {i.getSize()}" for n, i in ises)
+        print(f"# tissue blocks: {sizes}; coarse space {Z.shape[1] if coarse else 0}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sim", default="standing", help="spine simulation (its first step)")
@@ -258,14 +394,23 @@ def main() -> None:
             if k.startswith(prefix):
                 opts.delValue(k)
         for k, v in {**(KRYLOV if conf["ksp_type"] != "preonly" else {}), **conf}.items():
-            opts[prefix + k] = v
+            if k not in ("blocks", "overlap"):
+                opts[prefix + k] = v
         ksp = PETSc.KSP().create(comm)
         ksp.setOptionsPrefix(prefix)
         ksp.setOperators(A)
-        if conf["pc_type"] == "fieldsplit":
+        if "blocks" in conf:
+            ksp.setType(conf["ksp_type"])
+            for k, v in KRYLOV.items():
+                opts[prefix + k] = v
+        elif conf["pc_type"] == "fieldsplit":
             ksp.getPC().setType("fieldsplit")
             ksp.getPC().setFieldSplitIS(("u", is_u), ("p", is_p))
         ksp.setFromOptions()
+        if "blocks" in conf:
+            setup_tissue_blocks(ksp.getPC(), A, sp, str(conf["blocks"]),
+                                conf["pc_type"] == "composite", comm,
+                                int(conf.get("overlap", 0)))
         x = A.createVecRight()
         comm.Barrier()
         t0 = time.perf_counter()
@@ -280,7 +425,7 @@ def main() -> None:
             t1 = time.perf_counter()
             ksp.solve(b, x)
             t2 = time.perf_counter()
-            if conf["pc_type"] == "fieldsplit":  # did the u block get its rigid-body modes?
+            if conf["pc_type"] == "fieldsplit" and "blocks" not in conf:  # u block: rigid modes?
                 Auu = ksp.getPC().getFieldSplitSubKSP()[0].getOperators()[0]
                 if Auu.getNearNullSpace().handle == 0 and comm.rank == 0:
                     print(f"# {name}: the u block has no near-nullspace", flush=True)
