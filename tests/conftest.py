@@ -30,6 +30,16 @@ GOLD_RTOL = 1e-6
 GOLD_ITS = 0.10
 
 
+def gold_scales(values: dict) -> dict:
+    """Per gold value, GOLD_RTOL times the largest magnitude among the values of its unit (the
+    last ``_`` part of the name: deg, mm, MPa, N, mm3, ...), at least 1e-12."""
+    unit = {k: k.rsplit("_", 1)[-1] for k in values}
+    top: dict[str, float] = {}
+    for k, v in values.items():
+        top[unit[k]] = max(top.get(unit[k], 0.0), abs(float(v)))
+    return {k: max(GOLD_RTOL * top[unit[k]], 1e-12) for k in values}
+
+
 @pytest.fixture
 def gold():
     """``gold(name, values, iterations, mesh_hash, method)``: compare with tests/gold/name.json.
@@ -80,11 +90,14 @@ def gold():
         )
         assert set(values) == set(ref["values"]), f"{name}: quantities differ from the gold file"
         bad = []
+        scale = gold_scales(ref["values"])
         for k, v_ref in ref["values"].items():
             v = float(values[k])
-            # 1e-12 absolute floor for quantities that are zero in the gold run (e.g. an open
-            # facet joint's contact force).
-            if not math.isclose(v, v_ref, rel_tol=GOLD_RTOL, abs_tol=1e-12):
+            # The absolute floor: GOLD_RTOL of the largest value of the same unit in the file, for
+            # quantities that are zero or near zero in the gold run (an open facet joint's
+            # contact force; an out-of-plane rotation of 5e-5 deg in a symmetric load case,
+            # mesh asymmetry, whose last digits are round-off).
+            if not math.isclose(v, v_ref, rel_tol=GOLD_RTOL, abs_tol=scale[k]):
                 bad.append(f"{k}: {v!r} vs gold {v_ref!r} (rel {abs(v - v_ref) / abs(v_ref or 1):.2e})")
         assert not bad, f"{name}: {len(bad)} values off gold by > {GOLD_RTOL}:\n" + "\n".join(bad)
         if mode == "iterations":
