@@ -162,6 +162,20 @@ def vertebra_modes(sp, V, vdofs: np.ndarray, X: np.ndarray, comp: np.ndarray, co
     return np.column_stack(cols)
 
 
+def coarse_operator(A, Z: np.ndarray, comm) -> np.ndarray:
+    """Zᵀ A Z (replicated on every rank) for the columns of Z (rows: this rank's owned rows)."""
+    x = A.createVecRight()
+    y = A.createVecLeft()
+    AZ = np.empty_like(Z)
+    for j in range(Z.shape[1]):
+        x.setArray(Z[:, j])
+        A.mult(x, y)
+        AZ[:, j] = y.getArray()
+    x.destroy()
+    y.destroy()
+    return np.array(comm.allreduce(Z.T @ AZ))
+
+
 class TwoLevel:
     """Two-level preconditioner of the u block: GAMG plus a coarse solve on the vertebrae's rigid
     modes Z, applied multiplicatively (coarse, GAMG on the rest, coarse again)."""
@@ -174,15 +188,8 @@ class TwoLevel:
         self.gamg.setOperators(A)
         self.gamg.setType("gamg")
         self.gamg.setUp()
-        x = A.createVecRight()
-        y = A.createVecLeft()
-        AZ = np.empty_like(Z)
-        for j in range(Z.shape[1]):
-            x.setArray(Z[:, j])
-            A.mult(x, y)
-            AZ[:, j] = y.getArray()
-        self.E = np.array(comm.allreduce(Z.T @ AZ))
-        self.t, self.r = x, y
+        self.E = coarse_operator(A, Z, comm)
+        self.t, self.r = A.createVecRight(), A.createVecLeft()
 
     def _coarse(self, r: np.ndarray) -> np.ndarray:
         return self.Z @ np.linalg.solve(self.E, np.array(self.comm.allreduce(self.Z.T @ r)))
@@ -213,20 +220,6 @@ class TwoLevel:
         res.axpy(-1.0, self.r)
         x.setArray(x.getArray(readonly=True) + self._coarse(res.getArray(readonly=True)))
         res.destroy()
-
-
-def coarse_operator(A, Z: np.ndarray, comm) -> np.ndarray:
-    """Zᵀ A Z (replicated on every rank) for the columns of Z (rows: this rank's owned rows)."""
-    x = A.createVecRight()
-    y = A.createVecLeft()
-    AZ = np.empty_like(Z)
-    for j in range(Z.shape[1]):
-        x.setArray(Z[:, j])
-        A.mult(x, y)
-        AZ[:, j] = y.getArray()
-    x.destroy()
-    y.destroy()
-    return np.array(comm.allreduce(Z.T @ AZ))
 
 
 class Coarse:
