@@ -392,11 +392,7 @@ def main() -> None:
         ksp = PETSc.KSP().create(comm)
         ksp.setOptionsPrefix(prefix)
         ksp.setOperators(A)
-        if "blocks" in conf:
-            ksp.setType(conf["ksp_type"])
-            for k, v in KRYLOV.items():
-                opts[prefix + k] = v
-        elif conf["pc_type"] == "fieldsplit":
+        if conf["pc_type"] == "fieldsplit" and "blocks" not in conf:
             ksp.getPC().setType("fieldsplit")
             ksp.getPC().setFieldSplitIS(("u", is_u), ("p", is_p))
         ksp.setFromOptions()
