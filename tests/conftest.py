@@ -67,8 +67,9 @@ def gold():
                 old = json.loads(path.read_text()) if path.exists() else {}
                 new_values = {k: float(v) for k, v in sorted(values.items())}
                 # New quantities (outputs added) keep the run the same if the old ones match.
+                scale = gold_scales(old.get("values", {}))
                 same = bool(old) and set(old["values"]) <= set(new_values) and all(
-                    math.isclose(new_values[k], v, rel_tol=GOLD_RTOL, abs_tol=1e-12)
+                    math.isclose(new_values[k], v, rel_tol=GOLD_RTOL, abs_tol=scale[k])
                     for k, v in old.get("values", {}).items())
                 # Another method's iteration counts belong to the old values only: new values
                 # (a model change) keep just the count of the method that made them.
