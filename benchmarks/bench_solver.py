@@ -10,6 +10,9 @@
   a reduced system, cheap to factorise), the full updates starting from there;
 - with ``--nopred``, also ``reuse-nopred``: ``reuse`` without the predictor (the default before
   2026-12-24), for the predictor's own share;
+- with ``--predfull``, also ``reuse-predfull``: ``reuse`` whose predictor assembles the full
+  Jacobian, bone included (the default until the second stop of 2026-12-24), for the share of its
+  bone-free Jacobian (``solver.predictor_jacobian = "full"``);
 - with ``--plain``, also ``reuse-plain``: ``reuse`` without the rotation correction and without
   the predictor;
 - with ``--bone rigid rigid-cortex``, also the reduced models of ``materials.bone``
@@ -52,7 +55,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-METHODS = ("newton", "reuse", "reuse-nopred", "reuse-plain", "rigid", "rigid-cortex")
+METHODS = ("newton", "reuse", "reuse-nopred", "reuse-predfull", "reuse-plain", "rigid",
+           "rigid-cortex")
 #: The reduced models (``--bone``): ``reuse`` with ``materials.bone`` set to the method's name.
 REDUCED = ("rigid", "rigid-cortex")
 
@@ -72,6 +76,8 @@ def worker(args: argparse.Namespace) -> None:
     solver = ({"method": "reuse", "rotation_correction": False, "predictor": "none"}
               if args.method == "reuse-plain"
               else {"method": "reuse", "predictor": "none"} if args.method == "reuse-nopred"
+              else {"method": "reuse", "predictor_jacobian": "full"}
+              if args.method == "reuse-predfull"
               else {"method": "reuse"} if args.method in REDUCED else {"method": args.method})
     ov: dict = {"output": {"xdmf": False, "plots": False, "render": False},
                 "solver": solver, "mesh": {"level": args.level}}
@@ -223,6 +229,9 @@ def main() -> None:
     ap.add_argument("--nopred", action="store_true",
                     help="also run reuse without the rigid-vertebra predictor (reuse-nopred: "
                     "the default before 2026-12-24)")
+    ap.add_argument("--predfull", action="store_true",
+                    help="also run reuse with the predictor's full Jacobian, bone included "
+                    "(reuse-predfull: the default before the bone-free one)")
     ap.add_argument("--bone", nargs="*", default=[], choices=REDUCED,
                     help="also run these reduced bone models (materials.bone, reuse) and print "
                     "their speed-up and their differences from the deformable bone")
@@ -250,6 +259,8 @@ def main() -> None:
             runs[("reuse", n)] = launch(args, level, "reuse", n, root)
         if args.nopred:
             runs[("reuse-nopred", nmax)] = launch(args, level, "reuse-nopred", nmax, root)
+        if args.predfull:
+            runs[("reuse-predfull", nmax)] = launch(args, level, "reuse-predfull", nmax, root)
         if args.plain:
             runs[("reuse-plain", nmax)] = launch(args, level, "reuse-plain", nmax, root)
         for bone in args.bone:
@@ -280,6 +291,7 @@ def main() -> None:
               f"per step {(base['solve_s'] / base['steps']) / (new['solve_s'] / new['steps']):.2f}x"
               f", peak memory {new['peak_mb'] / base['peak_mb']:.2f} of the baseline's")
         for variant, what in (("reuse-nopred", "rigid predictor"),
+                              ("reuse-predfull", "predictor's bone-free Jacobian"),
                               ("reuse-plain", "rotation correction and predictor")):
             if (variant, nmax) in r["runs"]:
                 _variant_line(level, what, r["runs"][(variant, nmax)], new, base)

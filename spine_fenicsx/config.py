@@ -276,6 +276,9 @@ REUSE_CONTRACTION = 0.5
 
 #: Predictors of ``[solver] predictor`` (spine_fenicsx.solver, docs/model.md §6.3).
 SOLVER_PREDICTORS = ("rigid", "none")
+#: The Jacobian the ``rigid`` predictor assembles (``[solver] predictor_jacobian``): the residual's
+#: without the bone it holds rigid (the default since 2026-12-24), or the full one.
+PREDICTOR_JACOBIANS = ("soft-tissue", "full")
 #: Predictor ``rigid``: the rigid-vertebra solve stops at this fraction of its first residual
 #: (force and moment of each vertebra and the soft-tissue rows). It only sets where the full
 #: updates start from, not the converged state, which meets the solver's own tolerances.
@@ -313,6 +316,12 @@ class SolverConfig:
         PREDICTOR_RTOL, gt=0, lt=1,
         doc="predictor 'rigid': stop the rigid-vertebra solve at this fraction of its first "
             "residual",
+    )
+    predictor_jacobian: str = param(
+        "soft-tissue", choices=PREDICTOR_JACOBIANS,
+        doc="predictor 'rigid': 'soft-tissue' assembles its Jacobian without the bone it holds "
+            "rigid (cheaper; docs/model.md §6.3); 'full': with the bone. The converged state "
+            "is the same; the path, and so an adaptive time step, can differ",
     )
     quadrature_degree: int = param(4, ge=1, le=12, doc="quadrature degree of every volume form")
     petsc: dict[str, Any] = param(default_factory=dict)

@@ -357,8 +357,12 @@ class PoroModel:
         """Update ``constant`` to ``value(t)`` before every solve."""
         self.time_functions.append(TimeFunction(constant, value))
 
-    def residual_form(self) -> ufl.Form:
-        """The full residual (volume terms of all regions but rigid ones + tractions)."""
+    def residual_form(self, without: Sequence[str] = ()) -> ufl.Form:
+        """The full residual (volume terms of all regions but rigid ones + tractions).
+
+        ``without``: names of regions also left out (the predictor's Jacobian, which holds
+        them rigid).
+        """
         return pf.residual(
             self.u,
             self.p,
@@ -366,7 +370,7 @@ class PoroModel:
             self.q,
             self.u_n,
             self.dt,
-            [self.laws[r.name] for r in self.regions if not r.rigid],
+            [self.laws[r.name] for r in self.regions if not r.rigid and r.name not in without],
             self.osm,
             self.tractions,
         )

@@ -200,6 +200,16 @@ class RigidBodyReduction:
         if self.correction is not None:
             self.correction.apply(x, dx, self.centres, omegas)
 
+    def release_matrix(self) -> None:
+        """Free the reduced matrix and its product data (collective).
+
+        The next :meth:`reduce_matrix` makes them anew. The predictor calls it after each
+        prediction, so that its matrix does not add to the memory of the full factorisation.
+        """
+        if self.Ar is not None:
+            self.Ar.destroy()
+            self.Ar = None
+
     def destroy(self) -> None:
         """Free the PETSc objects (collective)."""
         for obj in (self.T, self.Ar, self.br, self.dq):

@@ -247,8 +247,31 @@ class SNESProblem:
         #: with cheap factorisations, and the full updates then only add the bone's strain.
         self.predictor: Any = None
         self.predictor_rtol = PREDICTOR_RTOL
+        #: The Jacobian form the predictor assembles (None: the full one; see
+        #: :meth:`set_predictor_jacobian`).
+        self._J_predictor: Any = None
+        self._form_options = (form_compiler_options, jit_options)
         #: Counters of the last solve's predictor (reduced factorisations, updates).
         self.predictor_stats: tuple[int, int] = (0, 0)
+
+    def set_predictor_jacobian(self, F: ufl.Form | None) -> None:
+        """Let the predictor assemble the Jacobian of ``F`` (None: the full one again).
+
+        In the spine, ``F`` is the residual without the bone, which the predictor holds rigid:
+        on a rigid motion the bone's element matrices give only the turn of its stress (terms
+        of the order of its stress and strain, not of its modulus; docs/model.md §6.3), and
+        they are most of the cost of a Jacobian. The predictor's Newton is then a
+        quasi-Newton one: its updates still reduce the full residual (or are undone), and the
+        solution, made by the full updates that follow, is unchanged. The form's sparsity
+        must be within the full one's (it is assembled into the same matrix). Collective.
+        """
+        if F is None:
+            self._J_predictor = None
+            return
+        fco, jit = self._form_options
+        J = ufl.derivative(F, self.w, ufl.TrialFunction(self.w.function_space))
+        with runlog.compiling(self.w.function_space.mesh.comm):
+            self._J_predictor = dolfinx.fem.form(J, form_compiler_options=fco, jit_options=jit)
 
     def preallocate(self) -> None:
         """Preallocate the Jacobian for the forms plus the dense blocks of the discrete terms.
@@ -314,14 +337,16 @@ class SNESProblem:
         dolfinx.fem.petsc.set_bc(r, self.bcs, x0=x, alpha=-1.0)
         return r.norm(PETSc.NormType.NORM_INFINITY) == 0.0
 
-    def _jacobian(self, _snes: PETSc.SNES, x: PETSc.Vec, A: PETSc.Mat, _P: PETSc.Mat) -> None:
+    def _jacobian(self, _snes: PETSc.SNES, x: PETSc.Vec, A: PETSc.Mat, _P: PETSc.Mat,
+                  form: Any = None) -> None:
+        form = self._J if form is None else form
         self._assign(x)
         A.zeroEntries()
         if not self.contributions:
-            dolfinx.fem.petsc.assemble_matrix(A, self._J, self.bcs, diag=1.0)
+            dolfinx.fem.petsc.assemble_matrix(A, form, self.bcs, diag=1.0)
             A.assemble()
             return
-        dolfinx.fem.petsc.assemble_matrix(A, self._J, self.bcs, diag=0.0)
+        dolfinx.fem.petsc.assemble_matrix(A, form, self.bcs, diag=0.0)
         A.assemble(PETSc.Mat.AssemblyType.FLUSH)
         for c in self.contributions:
             c.add_jacobian(x, A)
@@ -411,9 +436,10 @@ class SNESProblem:
         reason, message = 0, ""
         self.predictor_stats = (0, 0)
         if red is None and self.predictor is not None and r0 > atol:
-            # Free the full factorisation while the reduced one lives, and the reduced one
-            # after the prediction: peak memory stays that of one full factorisation (the
-            # next full update factorises anew anyway; the cost is one symbolic analysis).
+            # Free the full factorisation while the reduced one lives, and the reduced one and
+            # its matrix after the prediction: the peak memory stays that of one full
+            # factorisation (the next full update factorises anew anyway; the cost is one
+            # symbolic analysis and one symbolic product Tᵀ J T per solve).
             ksp.reset()
             try:
                 self.predictor_stats = self._predict(atol)
@@ -424,6 +450,7 @@ class SNESProblem:
             finally:
                 if getattr(self, "_pksp", None) is not None:
                     self._pksp.reset()
+                self.predictor.release_matrix()
                 ksp.setOperators(self.A)
         # Every solve starts with a new Jacobian: its first update from the last state overshoots
         # (each load step turns the stiff vertebrae), so a kept factorisation would be thrown
@@ -542,7 +569,7 @@ class SNESProblem:
         while rn > target and tries < REUSE_MAX_UPDATES // 2 and (not refresh or nfac < 6):
             fresh = refresh
             if fresh:
-                self._jacobian(self.snes, x, self.A, self.A)
+                self._jacobian(self.snes, x, self.A, self.A, form=self._J_predictor)
                 nfac += 1
                 ksp.setOperators(pr.reduce_matrix(x, self.A, b))
             ksp.solve(pr.br, pr.dq)
@@ -620,13 +647,17 @@ def solver_label(solver: Any) -> str:
 
     'newton', 'reuse', 'reuse+rotation' (method reuse with the rotation correction), each
     ``reuse`` one with '+predictor' when the rigid-vertebra predictor is on (the spine model with
-    deformable bone, the only one that uses it).
+    deformable bone, the only one that uses it), and '-full' after it with the predictor's full
+    Jacobian (``predictor_jacobian = "full"``; the counts of '+predictor' before the bone-free
+    Jacobian of 2026-12-24 are those of '+predictor-full').
     """
     label = str(solver.method)
     if solver.method == "reuse" and getattr(solver, "rotation_correction", False):
         label = "reuse+rotation"
     if solver.method == "reuse" and getattr(solver, "predictor", "none") == "rigid":
         label += "+predictor"
+        if getattr(solver, "predictor_jacobian", "soft-tissue") == "full":
+            label += "-full"
     return label
 
 

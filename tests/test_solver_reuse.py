@@ -130,6 +130,10 @@ def test_wrong_method_is_refused_with_the_field_named():
     text = str(e.value)
     assert "predictor" in text and "'elastic'" in text and "rigid" in text and "none" in text
     with pytest.raises(ConfigError) as e:
+        load_config("standing", None, {"solver": {"predictor_jacobian": "bone"}})
+    text = str(e.value)
+    assert "predictor_jacobian" in text and "'bone'" in text and "soft-tissue" in text
+    with pytest.raises(ConfigError) as e:
         load_config("standing", None, {"solver": {"predictor_rtol": 0.0}})
     assert "predictor_rtol" in str(e.value) and "0.0" in str(e.value)
     with pytest.raises(ValueError, match="solver method"):
@@ -139,12 +143,17 @@ def test_wrong_method_is_refused_with_the_field_named():
     assert "reuse_contraction" in str(e.value) and "1.5" in str(e.value)
 
 
-def test_rigid_predictor_reaches_the_same_solution():
+@pytest.mark.parametrize("jacobian", ["full", "inexact"])
+def test_rigid_predictor_reaches_the_same_solution(jacobian):
     """The predictor (``solver.predictor = "rigid"``) only changes where the full updates start.
 
     An interior block of the swelling cube is held rigid in the predictor (in the spine: each
     vertebra's bone); the full updates then add its deformation. The converged state equals the
     one without the predictor to the solver's tolerance, and the predictor did factorise.
+    ``inexact``: the predictor assembles the Jacobian of another form (in the spine: the
+    residual without the bone, ``set_predictor_jacobian``), here 0.8 of the true one, so that
+    its updates overshoot by 25 %: the solution is still the same. The predictor's reduced
+    matrix is freed after the prediction (its memory).
     """
     from spine_fenicsx.muscles.coupling import displacement_nodes
     from spine_fenicsx.rigid import RigidBodyReduction
@@ -159,9 +168,12 @@ def test_rigid_predictor_reaches_the_same_solution():
     assert comm.allreduce(int(inner.sum())) >= 3
     m.problem.predictor = RigidBodyReduction(comm, m.problem.x, [(nodes.local[inner], X[inner])],
                                              np.zeros(0, dtype=np.int64))
+    if jacobian == "inexact":
+        m.problem.set_predictor_jacobian(0.8 * m.residual_form())
     rec = m.solve_step()
     assert rec.converged, rec.message
     assert rec.predictor_factorizations >= 1 and rec.predictor_updates >= 1, rec
+    assert m.problem.predictor.Ar is None
     # the predictor's updates are not Newton updates of the full system: the residual after
     # them is the second entry of the record, and the convergence test is relative to the first
     assert len(rec.residual_norms) == rec.iterations + 2

@@ -732,7 +732,11 @@ def test_rom_follower_preload_compresses_the_discs_without_bending_them(spine_me
     cfg = load_config("rom", None, merge(QUICK, {
         "protocol": {"moment_case": "flexion", "moment": 2.5, "moment_steps": 1, "preload": 600.0,
                      "ramp_time": 10.0 / 3.0, "dt_max_ramp": 10.0 / 3.0},
-        "time": {"dt_initial": 10.0 / 3.0}}))
+        "time": {"dt_initial": 10.0 / 3.0},
+        # Its gold (both CPUs) was made with the predictor's full Jacobian: with it the 2.5 N·m
+        # step gives a NaN and is halved, with the bone-free default it converges at once, so
+        # the two take different time steps (end values 1e-3 apart, not a solver tolerance).
+        "solver": {"predictor_jacobian": "full"}}))
     sim = SpineSimulation(cfg, COMM, spine_mesh)
     folder = spine_root / "rom_preload" / "flexion"
     res = sim.run(folder)

@@ -101,6 +101,11 @@ def _tags(sm: SpineMesh, names: list[str]) -> tuple[int, ...]:
     return tuple(sm.cell_tag(n) for n in names)
 
 
+#: The bone regions of the deformable model (S1's bone is in "cancellous"): all of them are held
+#: rigid (L3-L5) or fixed (S1) by the rigid-vertebra predictor.
+BONE_REGIONS = ("cortical", "cancellous", "bony_endplate", "posterior")
+
+
 def _body(v: str) -> list[str]:
     return [f"{v}_cancellous", f"{v}_cortical", f"{v}_endplate_sup", f"{v}_endplate_inf"]
 
@@ -228,6 +233,8 @@ class SpineModel:
             if cfg.solver.predictor == "rigid":  # docs/model.md §6.3
                 md.problem.predictor = self._rigid_reduction(all_bone=True)
                 md.problem.predictor_rtol = cfg.solver.predictor_rtol
+                if cfg.solver.predictor_jacobian == "soft-tissue":  # without the rigid bone
+                    md.problem.set_predictor_jacobian(md.residual_form(without=BONE_REGIONS))
         self.dofs = md.W.dofmap.index_map.size_global * md.W.dofmap.index_map_bs
         self.cells = mesh.topology.index_map(3).size_global
         self._t = 0.0
