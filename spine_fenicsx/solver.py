@@ -258,12 +258,13 @@ class SNESProblem:
         """Let the predictor assemble the Jacobian of ``F`` (None: the full one again).
 
         In the spine, ``F`` is the residual without the bone, which the predictor holds rigid:
-        on a rigid motion the bone's element matrices give only the turn of its stress (terms
-        of the order of its stress and strain, not of its modulus; docs/model.md §6.3), and
-        they are most of the cost of a Jacobian. The predictor's Newton is then a
-        quasi-Newton one: its updates still reduce the full residual (or are undone), and the
-        solution, made by the full updates that follow, is unchanged. The form's sparsity
-        must be within the full one's (it is assembled into the same matrix). Collective.
+        on a rigid motion the bone's element matrices give only the turn of its nodal forces
+        (of the order of its stress, not of its modulus; docs/model.md §6.3), and they are about
+        half the cost of a Jacobian assembly (0.64 of 1.42 s on the default mesh). The
+        predictor's Newton is then a quasi-Newton one: its updates still reduce the full
+        residual (or are undone), and the solution, made by the full updates that follow, is
+        unchanged. The form's sparsity must be within the full one's (it is assembled into the
+        same matrix). Collective.
         """
         if F is None:
             self._J_predictor = None
