@@ -361,8 +361,12 @@ class PoroModel:
         """The full residual (volume terms of all regions but rigid ones + tractions).
 
         ``without``: names of regions also left out (the predictor's Jacobian, which holds
-        them rigid).
+        them rigid); a name that is not a region is refused.
         """
+        unknown = sorted(set(without) - {r.name for r in self.regions})
+        if unknown:
+            raise ValueError(f"residual_form(without=...): no region named {unknown}; the "
+                             f"regions are {[r.name for r in self.regions]}")
         return pf.residual(
             self.u,
             self.p,

@@ -254,8 +254,8 @@ class SNESProblem:
         #: Counters of the last solve's predictor (reduced factorisations, updates).
         self.predictor_stats: tuple[int, int] = (0, 0)
 
-    def set_predictor_jacobian(self, F: ufl.Form | None) -> None:
-        """Let the predictor assemble the Jacobian of ``F`` (None: the full one again).
+    def set_predictor_jacobian(self, F: ufl.Form) -> None:
+        """Let the predictor assemble the Jacobian of ``F`` instead of the full one.
 
         In the spine, ``F`` is the residual without the bone, which the predictor holds rigid:
         on a rigid motion the bone's element matrices give only the turn of its nodal forces
@@ -266,9 +266,6 @@ class SNESProblem:
         unchanged. The form's sparsity must be within the full one's (it is assembled into the
         same matrix). Collective.
         """
-        if F is None:
-            self._J_predictor = None
-            return
         fco, jit = self._form_options
         J = ufl.derivative(F, self.w, ufl.TrialFunction(self.w.function_space))
         with runlog.compiling(self.w.function_space.mesh.comm):

@@ -170,6 +170,8 @@ def test_rigid_predictor_reaches_the_same_solution(jacobian):
                                              np.zeros(0, dtype=np.int64))
     if jacobian == "inexact":
         m.problem.set_predictor_jacobian(0.8 * m.residual_form())
+        with pytest.raises(ValueError, match="no region named.*'bone'"):
+            m.residual_form(without=["bone"])
     rec = m.solve_step()
     assert rec.converged, rec.message
     assert rec.predictor_factorizations >= 1 and rec.predictor_updates >= 1, rec
@@ -197,7 +199,6 @@ def test_the_mumps_options_reach_mumps(method):
     for key in ("mat_mumps_icntl_14", "mat_mumps_icntl_24"):
         assert F.getMumpsIcntl(int(key.rsplit("_", 1)[1])) == DEFAULT_PETSC_OPTIONS[key], key
     m.problem.destroy()
-
 
 
 def test_a_failing_predictor_fails_the_solve_with_the_reason():
