@@ -21,6 +21,11 @@
   benchmark prints their error against the deformable bone of ``reuse`` (IDP, total pressure,
   heights, fascicle forces, intervertebral rotations, contact forces).
 
+With ``--sim four``, each method runs the four spine simulations of ``scripts/run.sh`` in one
+process, in its order (standing, night-rest, standing-after-rest from that method's own night rest,
+standing-no-muscles), on one mesh; the summed solve time gives the speed-up, and each simulation
+is also printed and compared with the baseline's on its own.
+
 For each mesh level, each method runs the same simulation in its own ``mpirun -n R`` subprocess
 (so that its peak memory is its own), one after the other. Printed per level and method: dofs,
 steps, Newton iterations (all updates), factorisations, linear solves, solve time, s per Newton
@@ -38,6 +43,7 @@ Usage (a quiet machine: two ranks beside another heavy job run several times slo
     .venv/bin/python benchmarks/bench_solver.py --levels finer --max-steps 2
     .venv/bin/python benchmarks/bench_solver.py --levels default --ranks 1 2   # + 2-rank speed-up
     .venv/bin/python benchmarks/bench_solver.py --levels default --bone rigid rigid-cortex
+    .venv/bin/python benchmarks/bench_solver.py --levels default --sim four   # the four of run.sh
 """
 
 from __future__ import annotations
@@ -59,6 +65,9 @@ METHODS = ("newton", "reuse", "reuse-nopred", "reuse-predfull", "reuse-plain", "
            "rigid-cortex")
 #: The reduced models (``--bone``): ``reuse`` with ``materials.bone`` set to the method's name.
 REDUCED = ("rigid", "rigid-cortex")
+#: ``--sim four``: the four spine simulations of ``scripts/run.sh``, in its order (the rest
+#: before the standing after it, which restarts from the same method's night rest).
+FOUR = ("standing", "night-rest", "standing-after-rest", "standing-no-muscles")
 
 
 def worker(args: argparse.Namespace) -> None:
@@ -83,30 +92,46 @@ def worker(args: argparse.Namespace) -> None:
                 "solver": solver, "mesh": {"level": args.level}}
     if args.method in REDUCED:
         ov["materials"] = {"bone": args.method}
-    if args.quick:
-        ov = merge(ov, quick_overrides(args.sim))
     if args.max_steps:
         ov = merge(ov, {"time": {"max_steps": args.max_steps}})
-    cfg = load_config(args.sim, None, ov)
-    w0 = time.perf_counter()
-    sim = SpineSimulation(cfg, comm)
-    setup = time.perf_counter() - w0
-    red = sim.spine.model.problem.reduction  # the rigid bodies' reduction (materials.bone)
-    system = red.n_red_global if red is not None else sim.spine.dofs
-    res = sim.run(out / "run")
-    wall = time.perf_counter() - w0
-    rss = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, op=MPI.MAX)
-    if comm.rank == 0:
-        data = {
-            "method": args.method, "level": args.level, "ranks": comm.size,
+    names = FOUR if args.sim == "four" else (args.sim,)
+    sm = None  # the mesh: built by the first simulation, shared by the others
+    runs: dict[str, dict] = {}
+    w_all = time.perf_counter()
+    for name in names:
+        sov = merge(ov, quick_overrides(name)) if args.quick else ov
+        if name == "standing-after-rest":  # from this method's own night rest (as run.sh does)
+            sov = merge(sov, {"protocol": {"restart_from": str(out / "night-rest")}})
+        w0 = time.perf_counter()
+        cfg = load_config(name, None, sov)
+        sim = SpineSimulation(cfg, comm, sm)
+        sm = sim.spine.sm
+        setup = time.perf_counter() - w0
+        red = sim.spine.model.problem.reduction  # the rigid bodies' reduction (materials.bone)
+        system = red.n_red_global if red is not None else sim.spine.dofs
+        res = sim.run(out / (name if len(names) > 1 else "run"))
+        runs[name] = {
             "dofs": sim.spine.dofs, "system_dofs": system, "steps": len(res.steps),
-            "rejected_steps": res.rejected,
+            "rejected_steps": res.rejected, "completed": bool(res.completed),
             "newton": res.newton_iterations, "factorizations": res.factorizations,
             "predictor_factorizations": res.predictor_factorizations,
-            "solve_s": sum(s.wall_time for s in res.steps), "setup_s": setup, "wall_s": wall,
-            "mesh_s": sim.spine.mesh_time, "peak_mb": rss / 1024.0,
+            "solve_s": sum(s.wall_time for s in res.steps), "setup_s": setup,
+            "wall_s": time.perf_counter() - w0, "mesh_s": sim.spine.mesh_time,
             "times": [s.t for s in res.steps], "dts": [s.dt for s in res.steps],
         }
+    wall = time.perf_counter() - w_all
+    rss = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, op=MPI.MAX)
+    if comm.rank == 0:
+        first = runs[names[0]]
+        data = {"method": args.method, "level": args.level, "ranks": comm.size,
+                **{k: first[k] for k in ("dofs", "system_dofs", "mesh_s")},
+                **{k: sum(r[k] for r in runs.values())
+                   for k in ("steps", "rejected_steps", "newton", "factorizations",
+                             "predictor_factorizations", "solve_s", "setup_s")},
+                "wall_s": wall, "peak_mb": rss / 1024.0,
+                "times": first["times"], "dts": first["dts"]}
+        if len(names) > 1:
+            data["sims"] = runs
         (out / "bench.json").write_text(json.dumps(data, indent=1))
 
 
@@ -124,8 +149,10 @@ def _history(folder: Path) -> dict[float, dict[str, float]]:
 
 
 def _forces(folder: Path) -> dict[float, dict[str, float]]:
-    """fascicles.csv: force per fascicle by time."""
+    """fascicles.csv: force per fascicle by time (none in a run without fascicles)."""
     out: dict[float, dict[str, float]] = {}
+    if not (folder / "fascicles.csv").is_file():
+        return out
     with open(folder / "fascicles.csv") as fh:
         for r in csv.DictReader(fh):
             out.setdefault(round(float(r["t_s"]), 9), {})[r["name"]] = float(r["force"])
@@ -142,8 +169,8 @@ def compare(new: Path, base: Path) -> dict[str, float]:
     hn, hb = _history(new), _history(base)
     common = sorted(set(hn) & set(hb))
     t = common[-1]
-    fn, fb = _forces(new), _forces(base)
-    fmax = max(abs(v) for v in fb[t].values())
+    fn, fb = _forces(new).get(t, {}), _forces(base).get(t, {})
+    fmax = max((abs(v) for v in fb.values()), default=0.0)
     out = {"t_s": t, "same_steps": float(sorted(hn) == sorted(hb))}
     for name, prefix, floor in (("idp", "idp_", 1e-3), ("total_pressure", "total_pressure_", 1e-3),
                                 ("height", "height_", 1.0)):
@@ -151,7 +178,7 @@ def compare(new: Path, base: Path) -> dict[str, float]:
         b = {k: v for k, v in hb[t].items() if k.startswith(prefix)}
         out[name] = _rel_diff(a, b, floor)
     # fascicle forces: relative to each force, with a floor of 1e-3 of the largest one
-    out["fascicle_force"] = _rel_diff(fn[t], fb[t], 1e-3 * fmax)
+    out["fascicle_force"] = _rel_diff(fn, fb, 1e-3 * fmax)
     # intervertebral rotations (deg) and facet/tip contact forces (N): relative, with floors of
     # 0.1 deg and 1 N (a rotation or force near zero has no meaningful relative error)
     for name, prefix, floor in (("rotation", "rot_", 0.1), ("contact", "contact_", 1.0),
@@ -161,9 +188,17 @@ def compare(new: Path, base: Path) -> dict[str, float]:
         out[name] = _rel_diff(a, b, floor)
     # the largest change of one fascicle's force (N): a model's error, where a nearly slack
     # fascicle makes the relative one meaningless
-    out["fascicle_force_N"] = max((abs(fn[t][k] - fb[t][k]) for k in fb[t] if k in fn[t]),
+    out["fascicle_force_N"] = max((abs(fn[k] - fb[k]) for k in fb if k in fn),
                                   default=math.nan)
     return out
+
+
+def _diff_line(level: str, what: str, diff: dict[str, float]) -> None:
+    """Print the largest relative differences of a run from the baseline's (``compare``)."""
+    print(f"  {level}: {what} vs baseline at t = {diff['t_s']:g} s "
+          f"({'the same' if diff['same_steps'] else 'different'} time steps): max rel. diff "
+          f"IDP {diff['idp']:.1e}, total pressure {diff['total_pressure']:.1e}, "
+          f"height {diff['height']:.1e}, fascicle force {diff['fascicle_force']:.1e}")
 
 
 def _variant_line(level: str, what: str, other: dict, new: dict, base: dict) -> None:
@@ -199,6 +234,7 @@ def launch(args: argparse.Namespace, level: str, method: str, ranks: int, root: 
         raise SystemExit(f"bench_solver: the {method} run on {level} failed (exit {rc}); see {log}")
     data = json.loads((out / "bench.json").read_text())
     data["folder"] = str(out / "run")
+    data["folders"] = {name: str(out / name) for name in data.get("sims", {})}
     print(f"           done: {data['solve_s']:.1f} s solve, {data['wall_s']:.1f} s wall", flush=True)
     return data
 
@@ -220,7 +256,9 @@ def main() -> None:
     ap.add_argument("--ranks", nargs="+", type=int, default=[2],
                     help="rank counts; the baseline runs on the largest, the new method on each")
     ap.add_argument("--sim", default="standing",
-                    choices=("standing", "standing-no-muscles", "night-rest", "rom"))
+                    choices=("standing", "standing-no-muscles", "night-rest", "rom", "four"),
+                    help="the simulation; 'four': the four of scripts/run.sh in its order, "
+                    "each method on one mesh, the standing after rest from its own night rest")
     ap.add_argument("--max-steps", type=int, default=0, help="stop each run after N steps")
     ap.add_argument("--quick", action="store_true", help="the shortened protocol")
     ap.add_argument("--plain", action="store_true",
@@ -247,6 +285,9 @@ def main() -> None:
     if any(k.startswith(("PMI_", "HYDI_", "OMPI_")) for k in os.environ):
         raise SystemExit("bench_solver: run it without mpirun; it launches its own MPI runs "
                          "(--ranks)")
+    if args.sim == "four" and (args.nopred or args.predfull or args.plain or args.bone):
+        raise SystemExit("bench_solver: --sim four compares the baseline with the default only; "
+                         "--nopred, --predfull, --plain and --bone take one simulation")
     root = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench-solver-"))
     nmax = max(args.ranks)
     print(f"bench_solver: {args.sim}{' (quick)' if args.quick else ''}"
@@ -280,12 +321,24 @@ def main() -> None:
                   f"{d['solve_s'] / max(d['steps'], 1):7.1f} {d['wall_s']:7.1f} "
                   f"{d['peak_mb']:8.0f}")
         base, new = r["runs"][("newton", nmax)], r["runs"][("reuse", nmax)]
-        diff = compare(Path(new["folder"]), Path(base["folder"]))
-        r["diff"] = diff
-        print(f"  {level}: new vs baseline at t = {diff['t_s']:g} s "
-              f"({'the same' if diff['same_steps'] else 'different'} time steps): max rel. diff "
-              f"IDP {diff['idp']:.1e}, total pressure {diff['total_pressure']:.1e}, "
-              f"height {diff['height']:.1e}, fascicle force {diff['fascicle_force']:.1e}")
+        if base["folders"]:  # --sim four: each simulation on its own, then the worst
+            for name, folder in base["folders"].items():
+                b1, n1 = base["sims"][name], new["sims"][name]
+                print(f"  {level}: {name:20s} baseline {b1['solve_s']:7.1f} s solve "
+                      f"({b1['newton']} Newton, {b1['factorizations']} LU), new "
+                      f"{n1['solve_s']:7.1f} s ({n1['newton']} Newton, {n1['factorizations']}"
+                      f" LU + {n1['predictor_factorizations']} reduced): "
+                      f"{b1['solve_s'] / n1['solve_s']:.2f}x, new/baseline "
+                      f"{n1['solve_s'] / b1['solve_s']:.2f}; wall {b1['wall_s']:.1f} / "
+                      f"{n1['wall_s']:.1f} s")
+                _diff_line(level, name, compare(Path(new["folders"][name]), Path(folder)))
+            diffs = [compare(Path(new["folders"][n]), Path(f)) for n, f in base["folders"].items()]
+            r["diff"] = {k: (min if k == "same_steps" else max)(
+                (d[k] for d in diffs if not math.isnan(d[k])), default=math.nan)
+                for k in diffs[0]}
+        else:
+            r["diff"] = compare(Path(new["folder"]), Path(base["folder"]))
+            _diff_line(level, "new", r["diff"])
         s = base["solve_s"] / new["solve_s"]
         print(f"  {level}: solve {s:.2f}x, wall {base['wall_s'] / new['wall_s']:.2f}x, "
               f"per step {(base['solve_s'] / base['steps']) / (new['solve_s'] / new['steps']):.2f}x"
