@@ -322,6 +322,7 @@ def main() -> None:
                   f"{d['peak_mb']:8.0f}")
         base, new = r["runs"][("newton", nmax)], r["runs"][("reuse", nmax)]
         if base["folders"]:  # --sim four: each simulation on its own, then the worst
+            diffs = []
             for name, folder in base["folders"].items():
                 b1, n1 = base["sims"][name], new["sims"][name]
                 print(f"  {level}: {name:20s} baseline {b1['solve_s']:7.1f} s solve "
@@ -331,8 +332,8 @@ def main() -> None:
                       f"{b1['solve_s'] / n1['solve_s']:.2f}x, new/baseline "
                       f"{n1['solve_s'] / b1['solve_s']:.2f}; wall {b1['wall_s']:.1f} / "
                       f"{n1['wall_s']:.1f} s")
-                _diff_line(level, name, compare(Path(new["folders"][name]), Path(folder)))
-            diffs = [compare(Path(new["folders"][n]), Path(f)) for n, f in base["folders"].items()]
+                diffs.append(compare(Path(new["folders"][name]), Path(folder)))
+                _diff_line(level, name, diffs[-1])
             r["diff"] = {k: (min if k == "same_steps" else max)(
                 (d[k] for d in diffs if not math.isnan(d[k])), default=math.nan)
                 for k in diffs[0]}
