@@ -13,6 +13,9 @@
 - with ``--predfull``, also ``reuse-predfull``: ``reuse`` whose predictor assembles the full
   Jacobian, bone included (the default until the second stop of 2026-12-24), for the share of its
   bone-free Jacobian (``solver.predictor_jacobian = "full"``);
+- with ``--keepfac``, also ``reuse-keep``: ``reuse`` that keeps its full and reduced factorisations
+  from step to step (``solver.keep_factorisations = true``: one symbolic analysis per pattern and
+  run instead of one per step, at the cost of both factorisations living at once);
 - with ``--plain``, also ``reuse-plain``: ``reuse`` without the rotation correction and without
   the predictor;
 - with ``--bone rigid rigid-cortex``, also the reduced models of ``materials.bone``
@@ -61,8 +64,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-METHODS = ("newton", "reuse", "reuse-nopred", "reuse-predfull", "reuse-plain", "rigid",
-           "rigid-cortex")
+METHODS = ("newton", "reuse", "reuse-nopred", "reuse-predfull", "reuse-keep", "reuse-plain",
+           "rigid", "rigid-cortex")
 #: The reduced models (``--bone``): ``reuse`` with ``materials.bone`` set to the method's name.
 REDUCED = ("rigid", "rigid-cortex")
 #: ``--sim four``: the four spine simulations of ``scripts/run.sh``, in its order (the rest
@@ -87,6 +90,8 @@ def worker(args: argparse.Namespace) -> None:
               else {"method": "reuse", "predictor": "none"} if args.method == "reuse-nopred"
               else {"method": "reuse", "predictor_jacobian": "full"}
               if args.method == "reuse-predfull"
+              else {"method": "reuse", "keep_factorisations": True}
+              if args.method == "reuse-keep"
               else {"method": "reuse"} if args.method in REDUCED else {"method": args.method})
     ov: dict = {"output": {"xdmf": False, "plots": False, "render": False},
                 "solver": solver, "mesh": {"level": args.level}}
@@ -209,7 +214,31 @@ def _variant_line(level: str, what: str, other: dict, new: dict, base: dict) -> 
           f"{new['factorizations']} full + {new.get('predictor_factorizations', 0)} reduced "
           f"factorisations); baseline / {other['method']} {base['solve_s'] / other['solve_s']:.2f}"
           f"; max rel. diff IDP {d['idp']:.1e}, height {d['height']:.1e}, fascicle force "
-          f"{d['fascicle_force']:.1e}")
+          f"{d['fascicle_force']:.1e}; {other['method']} peak memory "
+          f"{other['peak_mb'] / base['peak_mb']:.2f} of the baseline's")
+
+
+def _four_lines(level: str, base: dict, new: dict, label: str) -> dict[str, float]:
+    """``--sim four``: each simulation of ``new`` against the baseline's; the worst differences."""
+    diffs = []
+    for name, folder in base["folders"].items():
+        b1, n1 = base["sims"][name], new["sims"][name]
+        print(f"  {level}: {name:20s} baseline {b1['solve_s']:7.1f} s solve "
+              f"({b1['newton']} Newton, {b1['factorizations']} LU), {label} "
+              f"{n1['solve_s']:7.1f} s ({n1['newton']} Newton, {n1['factorizations']}"
+              f" LU + {n1['predictor_factorizations']} reduced): "
+              f"{b1['solve_s'] / n1['solve_s']:.2f}x, {label}/baseline "
+              f"{n1['solve_s'] / b1['solve_s']:.2f}; wall {b1['wall_s']:.1f} / "
+              f"{n1['wall_s']:.1f} s")
+        diffs.append(compare(Path(new["folders"][name]), Path(folder)))
+        _diff_line(level, name, diffs[-1])
+    if label != "new":
+        print(f"  {level}: {label}, all four: solve {base['solve_s'] / new['solve_s']:.2f}x "
+              f"({label}/baseline {new['solve_s'] / base['solve_s']:.2f}), wall "
+              f"{base['wall_s'] / new['wall_s']:.2f}x, peak memory "
+              f"{new['peak_mb'] / base['peak_mb']:.2f} of the baseline's")
+    return {k: (min if k == "same_steps" else max)(
+        (d[k] for d in diffs if not math.isnan(d[k])), default=math.nan) for k in diffs[0]}
 
 
 def launch(args: argparse.Namespace, level: str, method: str, ranks: int, root: Path) -> dict:
@@ -270,6 +299,9 @@ def main() -> None:
     ap.add_argument("--predfull", action="store_true",
                     help="also run reuse with the predictor's full Jacobian, bone included "
                     "(reuse-predfull: the default before the bone-free one)")
+    ap.add_argument("--keepfac", action="store_true",
+                    help="also run reuse keeping its factorisations from step to step "
+                    "(reuse-keep: solver.keep_factorisations = true)")
     ap.add_argument("--bone", nargs="*", default=[], choices=REDUCED,
                     help="also run these reduced bone models (materials.bone, reuse) and print "
                     "their speed-up and their differences from the deformable bone")
@@ -286,8 +318,9 @@ def main() -> None:
         raise SystemExit("bench_solver: run it without mpirun; it launches its own MPI runs "
                          "(--ranks)")
     if args.sim == "four" and (args.nopred or args.predfull or args.plain or args.bone):
-        raise SystemExit("bench_solver: --sim four compares the baseline with the default only; "
-                         "--nopred, --predfull, --plain and --bone take one simulation")
+        raise SystemExit("bench_solver: --sim four compares the baseline with the default (and "
+                         "--keepfac) only; --nopred, --predfull, --plain and --bone take one "
+                         "simulation")
     root = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench-solver-"))
     nmax = max(args.ranks)
     print(f"bench_solver: {args.sim}{' (quick)' if args.quick else ''}"
@@ -302,6 +335,8 @@ def main() -> None:
             runs[("reuse-nopred", nmax)] = launch(args, level, "reuse-nopred", nmax, root)
         if args.predfull:
             runs[("reuse-predfull", nmax)] = launch(args, level, "reuse-predfull", nmax, root)
+        if args.keepfac:
+            runs[("reuse-keep", nmax)] = launch(args, level, "reuse-keep", nmax, root)
         if args.plain:
             runs[("reuse-plain", nmax)] = launch(args, level, "reuse-plain", nmax, root)
         for bone in args.bone:
@@ -322,21 +357,10 @@ def main() -> None:
                   f"{d['peak_mb']:8.0f}")
         base, new = r["runs"][("newton", nmax)], r["runs"][("reuse", nmax)]
         if base["folders"]:  # --sim four: each simulation on its own, then the worst
-            diffs = []
-            for name, folder in base["folders"].items():
-                b1, n1 = base["sims"][name], new["sims"][name]
-                print(f"  {level}: {name:20s} baseline {b1['solve_s']:7.1f} s solve "
-                      f"({b1['newton']} Newton, {b1['factorizations']} LU), new "
-                      f"{n1['solve_s']:7.1f} s ({n1['newton']} Newton, {n1['factorizations']}"
-                      f" LU + {n1['predictor_factorizations']} reduced): "
-                      f"{b1['solve_s'] / n1['solve_s']:.2f}x, new/baseline "
-                      f"{n1['solve_s'] / b1['solve_s']:.2f}; wall {b1['wall_s']:.1f} / "
-                      f"{n1['wall_s']:.1f} s")
-                diffs.append(compare(Path(new["folders"][name]), Path(folder)))
-                _diff_line(level, name, diffs[-1])
-            r["diff"] = {k: (min if k == "same_steps" else max)(
-                (d[k] for d in diffs if not math.isnan(d[k])), default=math.nan)
-                for k in diffs[0]}
+            r["diff"] = _four_lines(level, base, new, "new")
+            if ("reuse-keep", nmax) in r["runs"]:
+                r["diff-keep"] = _four_lines(level, base, r["runs"][("reuse-keep", nmax)],
+                                             "reuse-keep")
         else:
             r["diff"] = compare(Path(new["folder"]), Path(base["folder"]))
             _diff_line(level, "new", r["diff"])
@@ -346,8 +370,9 @@ def main() -> None:
               f", peak memory {new['peak_mb'] / base['peak_mb']:.2f} of the baseline's")
         for variant, what in (("reuse-nopred", "rigid predictor"),
                               ("reuse-predfull", "predictor's bone-free Jacobian"),
+                              ("reuse-keep", "freeing the factorisations between steps"),
                               ("reuse-plain", "rotation correction and predictor")):
-            if (variant, nmax) in r["runs"]:
+            if (variant, nmax) in r["runs"] and not base["folders"]:  # four: above
                 _variant_line(level, what, r["runs"][(variant, nmax)], new, base)
         for bone in args.bone:
             red = r["runs"][(bone, nmax)]

@@ -323,6 +323,13 @@ class SolverConfig:
             "rigid (cheaper; docs/model.md §6.3); 'full': with the bone. The converged state "
             "is the same; the path, and so an adaptive time step, can differ",
     )
+    keep_factorisations: bool = param(
+        False,
+        doc="predictor 'rigid': keep the full and the reduced LU factorisation from step to step, "
+            "so that MUMPS analyses each matrix pattern once per run instead of once per step "
+            "(faster, about 13 % on the default mesh, but both factorisations then live at once: "
+            "about 20 % more peak memory per rank); false: free each before the other is made",
+    )
     quadrature_degree: int = param(4, ge=1, le=12, doc="quadrature degree of every volume form")
     petsc: dict[str, Any] = param(default_factory=dict)
 

@@ -119,6 +119,8 @@ class SolveRecord:
         predictor_factorizations: factorisations of the rigid-vertebra predictor's reduced
             system (``reuse`` with :attr:`SNESProblem.predictor`; not in ``factorizations``).
         predictor_updates: the predictor's accepted updates (not in ``iterations``).
+        predictor_residual: the norm of the rigid-vertebra part of the residual at the start
+            of the solve (``reuse`` with the predictor; nan without it).
     """
 
     converged: bool
@@ -133,6 +135,7 @@ class SolveRecord:
     linear_solves: int = 0
     predictor_factorizations: int = 0
     predictor_updates: int = 0
+    predictor_residual: float = math.nan
 
     @property
     def effort(self) -> int:
@@ -253,6 +256,14 @@ class SNESProblem:
         self._form_options = (form_compiler_options, jit_options)
         #: Counters of the last solve's predictor (reduced factorisations, updates).
         self.predictor_stats: tuple[int, int] = (0, 0)
+        #: The norm of the residual's rigid-vertebra part at the start of the last solve.
+        self.predictor_residual = math.nan
+        #: With the predictor: keep the full and the reduced factorisation (and the reduced
+        #: matrix) from solve to solve, so that MUMPS analyses each pattern once per run and
+        #: Tᵀ J T reuses its symbolic product; False frees each before the other is made, so
+        #: that the peak memory stays that of one full factorisation
+        #: (``[solver] keep_factorisations``, docs/model.md §6.3).
+        self.keep_factorisations = False
 
     def set_predictor_jacobian(self, F: ufl.Form) -> None:
         """Let the predictor assemble the Jacobian of ``F`` instead of the full one.
@@ -433,12 +444,16 @@ class SNESProblem:
         its = nfac = nrej = nsolve = 0
         reason, message = 0, ""
         self.predictor_stats = (0, 0)
+        self.predictor_residual = math.nan
+        keep = self.keep_factorisations
         if red is None and self.predictor is not None and r0 > atol:
             # Free the full factorisation while the reduced one lives, and the reduced one and
             # its matrix after the prediction: the peak memory stays that of one full
             # factorisation (the next full update factorises anew anyway; the cost is one
-            # symbolic analysis and one symbolic product Tᵀ J T per solve).
-            ksp.reset()
+            # symbolic analysis and one symbolic product Tᵀ J T per solve). With
+            # keep_factorisations both stay, and so do their symbolic analyses.
+            if not keep:
+                ksp.reset()
             try:
                 self.predictor_stats = self._predict(atol)
                 norms.append(rnorm())
@@ -446,9 +461,10 @@ class SNESProblem:
                 reason = C.DIVERGED_LINEAR_SOLVE
                 message = f"PETSc error in the predictor's linear solve: {err}"
             finally:
-                if getattr(self, "_pksp", None) is not None:
-                    self._pksp.reset()
-                self.predictor.release_matrix()
+                if not keep:
+                    if getattr(self, "_pksp", None) is not None:
+                        self._pksp.reset()
+                    self.predictor.release_matrix()
                 ksp.setOperators(self.A)
         # Every solve starts with a new Jacobian: its first update from the last state overshoots
         # (each load step turns the stiff vertebrae), so a kept factorisation would be thrown
@@ -524,6 +540,7 @@ class SNESProblem:
             linear_solves=nsolve,
             predictor_factorizations=self.predictor_stats[0],
             predictor_updates=self.predictor_stats[1],
+            predictor_residual=self.predictor_residual,
         )
         if not rec.converged and not rec.message:
             rec.message = f"the Newton solve did not converge ({rec.reason_name}) after {its} its"
@@ -561,6 +578,7 @@ class SNESProblem:
         pr, ksp = self.predictor, self._predictor_ksp()
         x, b, dx = self.x, self.b, self._dx
         rn = float(pr.restrict(x, b).norm())
+        self.predictor_residual = rn
         target = max(self.predictor_rtol * rn, atol)
         nfac = nupd = tries = 0
         refresh = True
@@ -596,8 +614,12 @@ class SNESProblem:
             self._pksp.destroy()
         for obj in (self.snes, self.A, self.b, self.x):
             obj.destroy()
-        if self.reduction is not None:
-            self.reduction.destroy()
+        # The predictor's reduction too: its T, and its reduced matrix if kept
+        # (keep_factorisations), else each spine run left them behind in a process that runs
+        # several (the benchmark's four simulations, refine, sweep).
+        for red in (self.reduction, self.predictor):
+            if red is not None:
+                red.destroy()
 
 
 def direct_solve_options(options: Mapping[str, Any] = DEFAULT_PETSC_OPTIONS) -> dict[str, Any]:

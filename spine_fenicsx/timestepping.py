@@ -207,7 +207,9 @@ class AdaptiveStepper:
                                  f"{effort} factorisations, "
                                  f"{rec.rejected} updates thrown away"
                                  + (f", rigid predictor {pred} factorisations and "
-                                    f"{rec.predictor_updates} updates (its |R| is line 1 below)"
+                                    f"{rec.predictor_updates} updates from a rigid-part |R| of "
+                                    f"{getattr(rec, 'predictor_residual', math.nan):.4e} "
+                                    "(the full |R| after it is line 1 below)"
                                     if pred else ""))
                 for k, r in enumerate(rec.residual_norms):
                     self.log_verbose(f"      Newton {k:2d}  |R| = {r:.4e}")

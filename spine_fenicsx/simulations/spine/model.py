@@ -233,6 +233,7 @@ class SpineModel:
             if cfg.solver.predictor == "rigid":  # docs/model.md §6.3
                 md.problem.predictor = self._rigid_reduction(all_bone=True)
                 md.problem.predictor_rtol = cfg.solver.predictor_rtol
+                md.problem.keep_factorisations = cfg.solver.keep_factorisations
                 if cfg.solver.predictor_jacobian == "soft-tissue":  # without the rigid bone
                     md.problem.set_predictor_jacobian(md.residual_form(without=BONE_REGIONS))
         self.dofs = md.W.dofmap.index_map.size_global * md.W.dofmap.index_map_bs
