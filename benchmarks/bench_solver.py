@@ -13,9 +13,10 @@
 - with ``--predfull``, also ``reuse-predfull``: ``reuse`` whose predictor assembles the full
   Jacobian, bone included (the default until the second stop of 2026-12-24), for the share of its
   bone-free Jacobian (``solver.predictor_jacobian = "full"``);
-- with ``--keepfac``, also ``reuse-keep``: ``reuse`` that keeps its full and reduced factorisations
-  from step to step (``solver.keep_factorisations = true``: one symbolic analysis per pattern and
-  run instead of one per step, at the cost of both factorisations living at once);
+- with ``--freefac``, also ``reuse-free``: ``reuse`` that frees its full and reduced factorisations
+  before making the other (``solver.keep_factorisations = false``, the default before the third
+  stop of 2026-12-24: the peak memory of one full factorisation, at the price of a symbolic
+  analysis of each system per step); the default keeps both from step to step;
 - with ``--plain``, also ``reuse-plain``: ``reuse`` without the rotation correction and without
   the predictor;
 - with ``--bone rigid rigid-cortex``, also the reduced models of ``materials.bone``
@@ -64,7 +65,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-METHODS = ("newton", "reuse", "reuse-nopred", "reuse-predfull", "reuse-keep", "reuse-plain",
+METHODS = ("newton", "reuse", "reuse-nopred", "reuse-predfull", "reuse-free", "reuse-plain",
            "rigid", "rigid-cortex")
 #: The reduced models (``--bone``): ``reuse`` with ``materials.bone`` set to the method's name.
 REDUCED = ("rigid", "rigid-cortex")
@@ -90,8 +91,8 @@ def worker(args: argparse.Namespace) -> None:
               else {"method": "reuse", "predictor": "none"} if args.method == "reuse-nopred"
               else {"method": "reuse", "predictor_jacobian": "full"}
               if args.method == "reuse-predfull"
-              else {"method": "reuse", "keep_factorisations": True}
-              if args.method == "reuse-keep"
+              else {"method": "reuse", "keep_factorisations": False}
+              if args.method == "reuse-free"
               else {"method": "reuse"} if args.method in REDUCED else {"method": args.method})
     ov: dict = {"output": {"xdmf": False, "plots": False, "render": False},
                 "solver": solver, "mesh": {"level": args.level}}
@@ -299,9 +300,10 @@ def main() -> None:
     ap.add_argument("--predfull", action="store_true",
                     help="also run reuse with the predictor's full Jacobian, bone included "
                     "(reuse-predfull: the default before the bone-free one)")
-    ap.add_argument("--keepfac", action="store_true",
-                    help="also run reuse keeping its factorisations from step to step "
-                    "(reuse-keep: solver.keep_factorisations = true)")
+    ap.add_argument("--freefac", action="store_true",
+                    help="also run reuse freeing each factorisation before the other is made "
+                    "(reuse-free: solver.keep_factorisations = false, the default before the "
+                    "third stop of 2026-12-24)")
     ap.add_argument("--bone", nargs="*", default=[], choices=REDUCED,
                     help="also run these reduced bone models (materials.bone, reuse) and print "
                     "their speed-up and their differences from the deformable bone")
@@ -319,7 +321,7 @@ def main() -> None:
                          "(--ranks)")
     if args.sim == "four" and (args.nopred or args.predfull or args.plain or args.bone):
         raise SystemExit("bench_solver: --sim four compares the baseline with the default (and "
-                         "--keepfac) only; --nopred, --predfull, --plain and --bone take one "
+                         "--freefac) only; --nopred, --predfull, --plain and --bone take one "
                          "simulation")
     root = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench-solver-"))
     nmax = max(args.ranks)
@@ -335,8 +337,8 @@ def main() -> None:
             runs[("reuse-nopred", nmax)] = launch(args, level, "reuse-nopred", nmax, root)
         if args.predfull:
             runs[("reuse-predfull", nmax)] = launch(args, level, "reuse-predfull", nmax, root)
-        if args.keepfac:
-            runs[("reuse-keep", nmax)] = launch(args, level, "reuse-keep", nmax, root)
+        if args.freefac:
+            runs[("reuse-free", nmax)] = launch(args, level, "reuse-free", nmax, root)
         if args.plain:
             runs[("reuse-plain", nmax)] = launch(args, level, "reuse-plain", nmax, root)
         for bone in args.bone:
@@ -358,9 +360,9 @@ def main() -> None:
         base, new = r["runs"][("newton", nmax)], r["runs"][("reuse", nmax)]
         if base["folders"]:  # --sim four: each simulation on its own, then the worst
             r["diff"] = _four_lines(level, base, new, "new")
-            if ("reuse-keep", nmax) in r["runs"]:
-                r["diff-keep"] = _four_lines(level, base, r["runs"][("reuse-keep", nmax)],
-                                             "reuse-keep")
+            if ("reuse-free", nmax) in r["runs"]:
+                r["diff-free"] = _four_lines(level, base, r["runs"][("reuse-free", nmax)],
+                                             "reuse-free")
         else:
             r["diff"] = compare(Path(new["folder"]), Path(base["folder"]))
             _diff_line(level, "new", r["diff"])
@@ -370,7 +372,7 @@ def main() -> None:
               f", peak memory {new['peak_mb'] / base['peak_mb']:.2f} of the baseline's")
         for variant, what in (("reuse-nopred", "rigid predictor"),
                               ("reuse-predfull", "predictor's bone-free Jacobian"),
-                              ("reuse-keep", "freeing the factorisations between steps"),
+                              ("reuse-free", "factorisations kept from step to step"),
                               ("reuse-plain", "rotation correction and predictor")):
             if (variant, nmax) in r["runs"] and not base["folders"]:  # four: above
                 _variant_line(level, what, r["runs"][(variant, nmax)], new, base)

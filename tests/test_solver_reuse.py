@@ -136,11 +136,31 @@ def test_wrong_method_is_refused_with_the_field_named():
     with pytest.raises(ConfigError) as e:
         load_config("standing", None, {"solver": {"predictor_rtol": 0.0}})
     assert "predictor_rtol" in str(e.value) and "0.0" in str(e.value)
+    with pytest.raises(ConfigError) as e:
+        load_config("standing", None, {"solver": {"keep_factorisations": "yes"}})
+    assert "keep_factorisations" in str(e.value) and "'yes'" in str(e.value), str(e.value)
     with pytest.raises(ValueError, match="solver method"):
         _box("chord", "bad_")
     with pytest.raises(ConfigError) as e:
         load_config("standing", None, {"solver": {"reuse_contraction": 1.5}})
     assert "reuse_contraction" in str(e.value) and "1.5" in str(e.value)
+
+
+def _predicted_box(prefix: str) -> PoroModel:
+    """The box of :func:`_box` (method ``reuse``) with an interior block held rigid in the
+    predictor (in the spine: each vertebra's bone)."""
+    from spine_fenicsx.muscles.coupling import displacement_nodes
+    from spine_fenicsx.rigid import RigidBodyReduction
+
+    m = _box("reuse", prefix)
+    nodes = displacement_nodes(m.W, u_sub=0)
+    X = nodes.coords
+    inner = ((X[:, 0] > 0.1) & (X[:, 0] < 0.9) & (X[:, 1] > 0.1) & (X[:, 1] < 0.9)
+             & (X[:, 2] > 0.6))
+    assert comm.allreduce(int(inner.sum())) >= 3
+    m.problem.predictor = RigidBodyReduction(comm, m.problem.x, [(nodes.local[inner], X[inner])],
+                                             np.zeros(0, dtype=np.int64))
+    return m
 
 
 @pytest.mark.parametrize("jacobian", ["full", "inexact"])
@@ -155,19 +175,9 @@ def test_rigid_predictor_reaches_the_same_solution(jacobian):
     its updates overshoot by 25 %: the solution is still the same. The predictor's reduced
     matrix is freed after the prediction (its memory).
     """
-    from spine_fenicsx.muscles.coupling import displacement_nodes
-    from spine_fenicsx.rigid import RigidBodyReduction
-
     ref = _box("reuse", "pn_")
     assert ref.solve_step().converged
-    m = _box("reuse", "pp_")
-    nodes = displacement_nodes(m.W, u_sub=0)
-    X = nodes.coords
-    inner = ((X[:, 0] > 0.1) & (X[:, 0] < 0.9) & (X[:, 1] > 0.1) & (X[:, 1] < 0.9)
-             & (X[:, 2] > 0.6))
-    assert comm.allreduce(int(inner.sum())) >= 3
-    m.problem.predictor = RigidBodyReduction(comm, m.problem.x, [(nodes.local[inner], X[inner])],
-                                             np.zeros(0, dtype=np.int64))
+    m = _predicted_box("pp_")
     if jacobian == "inexact":
         m.problem.set_predictor_jacobian(0.8 * m.residual_form())
         with pytest.raises(ValueError, match="no region named.*'bone'"):
@@ -184,6 +194,42 @@ def test_rigid_predictor_reaches_the_same_solution(jacobian):
     assert diff <= 1e-8 * _max_abs(ref.w.x.array[:n]), diff
     for md in (ref, m):
         md.problem.destroy()
+
+
+def test_kept_factorisations_analyse_once_and_give_the_same_states():
+    """``solver.keep_factorisations``: three steps of the box with the predictor.
+
+    With the factorisations freed between solves (``false``) MUMPS analyses the full and the
+    reduced pattern again in every solve; kept (``true``, the spine's default), each pattern is
+    analysed once (PETSc's count of MatLUFactorSym), the reduced matrix stays from solve to
+    solve, and the states equal the freed ones to the solver's tolerance (the numerical factorisations are the same matrices;
+    only the ordering was computed from the first step's values). ``destroy`` frees the kept
+    reduced matrix too.
+    """
+    from petsc4py import PETSc
+
+    PETSc.Log.begin()
+    analyses = PETSc.Log.Event("MatLUFactorSym")
+    states, counts = {}, {}
+    for keep in (False, True):
+        m = _predicted_box(f"pk{int(keep)}_")
+        m.problem.keep_factorisations = keep
+        n0 = analyses.getPerfInfo()["count"]
+        for k in range(3):
+            if k:
+                m.commit()
+                m.set_time(100.0 * (k + 1), 100.0)
+            rec = m.solve_step()
+            assert rec.converged and rec.predictor_factorizations >= 1, rec
+            assert (m.problem.predictor.Ar is not None) == keep
+        counts[keep] = analyses.getPerfInfo()["count"] - n0
+        states[keep] = m.w.x.array.copy()
+        pred = m.problem.predictor
+        m.problem.destroy()
+        assert pred.Ar is None or pred.Ar.handle == 0  # freed with the solver
+    assert counts == {False: 6, True: 2}, counts
+    diff = _max_abs(states[True] - states[False])
+    assert diff <= 1e-8 * _max_abs(states[False]), diff
 
 
 @pytest.mark.parametrize("method", ["newton", "reuse"])
