@@ -14,7 +14,7 @@
   Jacobian, bone included (the default until the second stop of 2026-12-24), for the share of its
   bone-free Jacobian (``solver.predictor_jacobian = "full"``);
 - with ``--freefac``, also ``reuse-free``: ``reuse`` that frees its full and reduced factorisations
-  before making the other (``solver.keep_factorisations = false``, the default before the third
+  before making the other (``solver.keep_factorisations = false``, the default before the fourth
   stop of 2026-12-24: the peak memory of one full factorisation, at the price of a symbolic
   analysis of each system per step); the default keeps both from step to step;
 - with ``--plain``, also ``reuse-plain``: ``reuse`` without the rotation correction and without
@@ -303,7 +303,7 @@ def main() -> None:
     ap.add_argument("--freefac", action="store_true",
                     help="also run reuse freeing each factorisation before the other is made "
                     "(reuse-free: solver.keep_factorisations = false, the default before the "
-                    "third stop of 2026-12-24)")
+                    "fourth stop of 2026-12-24)")
     ap.add_argument("--bone", nargs="*", default=[], choices=REDUCED,
                     help="also run these reduced bone models (materials.bone, reuse) and print "
                     "their speed-up and their differences from the deformable bone")
