@@ -204,7 +204,8 @@ class RigidBodyReduction:
         """Free the reduced matrix and its product data (collective).
 
         The next :meth:`reduce_matrix` makes them anew. The predictor calls it after each
-        prediction, so that its matrix does not add to the memory of the full factorisation.
+        prediction unless ``keep_factorisations`` is set, so that its matrix does not add to the
+        memory of the full factorisation.
         """
         if self.Ar is not None:
             self.Ar.destroy()

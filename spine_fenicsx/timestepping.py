@@ -208,7 +208,7 @@ class AdaptiveStepper:
                                  f"{rec.rejected} updates thrown away"
                                  + (f", rigid predictor {pred} factorisations and "
                                     f"{rec.predictor_updates} updates from a rigid-part |R| of "
-                                    f"{getattr(rec, 'predictor_residual', math.nan):.4e} "
+                                    f"{rec.predictor_residual:.4e} "
                                     "(the full |R| after it is line 1 below)"
                                     if pred else ""))
                 for k, r in enumerate(rec.residual_norms):

@@ -202,9 +202,9 @@ def test_kept_factorisations_analyse_once_and_give_the_same_states():
     With the factorisations freed between solves (``false``) MUMPS analyses the full and the
     reduced pattern again in every solve; kept (``true``, the spine's default), each pattern is
     analysed once (PETSc's count of MatLUFactorSym), the reduced matrix stays from solve to
-    solve, and the states equal the freed ones to the solver's tolerance (the numerical factorisations are the same matrices;
-    only the ordering was computed from the first step's values). ``destroy`` frees the kept
-    reduced matrix too.
+    solve, and the states equal the freed ones to the solver's tolerance (the numerical
+    factorisations are of the same matrices; only the ordering was computed from the first
+    step's values). ``destroy`` frees the kept reduced matrix too.
     """
     from petsc4py import PETSc
 
