@@ -328,9 +328,10 @@ class SolverConfig:
         doc="predictor 'rigid': keep the full and the reduced LU factorisation from step to step, "
             "so that MUMPS analyses each matrix pattern once per run instead of once per step "
             "(default; the four simulations 18 % faster on the default mesh, but both "
-            "factorisations live at once: about 15-20 % more peak memory per rank); false: free "
-            "each before the other is made (the peak memory of one full factorisation, for "
-            "meshes near the machine's memory)",
+            "factorisations live at once: 17-24 % more peak memory per rank); false: free "
+            "each before the other is made (the peak memory of one full factorisation; only "
+            "2 % slower on the finer mesh: the choice for meshes finer than default or near "
+            "the machine's memory)",
     )
     quadrature_degree: int = param(4, ge=1, le=12, doc="quadrature degree of every volume form")
     petsc: dict[str, Any] = param(default_factory=dict)
