@@ -15,6 +15,10 @@ rigid-body modes of its nodes as GAMG's near-nullspace (composed on the field's 
 PCFIELDSPLIT passes to the block). Each configuration prints: iterations, converged reason, the
 true relative residual |b - A x| / |b|, setup and solve time (s), and the time relative to LU.
 No assertion: this is a measurement, not a test.
+
+The "two-level" configurations (:class:`RigidTwoLevel`) need the rigid-vertebra predictor of the
+default solver configuration; their last column gives the smoother block's and the coarse system's
+sizes and the smoother's inner iterations per application.
 """
 
 from __future__ import annotations
@@ -101,6 +105,17 @@ CONFIGS: dict[str, dict[str, object]] = {
         "ksp_type": "fgmres", "pc_type": "composite", "blocks": "asm", "overlap": 1},
     "fgmres + coarse(vertebra modes) + tissue blocks RAS overlap 3 (LU)": {
         "ksp_type": "fgmres", "pc_type": "composite", "blocks": "asm", "overlap": 3},
+    # Two levels around the rigid-vertebra system (2026-12-24): the coarse space is the range of
+    # the predictor's prolongation T (all soft-tissue dofs free, the bone of L3-L5 rigid, S1's
+    # fixed), solved exactly by MUMPS on T^T A T (a third of the dofs); the smoother is the block of
+    # the bone nodes (L3-S1, the nodes of their bony interfaces included), optionally grown by
+    # `overlap` layers of the matrix graph into the soft tissue; applied coarse, bone, coarse.
+    "fgmres + two-level(rigid-vertebra system LU; bone block LU)": {
+        "ksp_type": "fgmres", "pc_type": "python", "twolevel": "lu", "overlap": 0},
+    "fgmres + two-level(rigid-vertebra system LU; bone block + 1 layer LU)": {
+        "ksp_type": "fgmres", "pc_type": "python", "twolevel": "lu", "overlap": 1},
+    "fgmres + two-level(rigid-vertebra system LU; bone block CG + GAMG to 1e-2)": {
+        "ksp_type": "fgmres", "pc_type": "python", "twolevel": "gamg-cg", "overlap": 0},
 }
 KRYLOV = {"ksp_rtol": 1e-8, "ksp_atol": 0.0, "ksp_max_it": 400, "ksp_gmres_restart": 200}
 
@@ -256,6 +271,135 @@ class Coarse:
         x.setArray(self.Z @ np.linalg.solve(self.E, r))
 
 
+class RigidTwoLevel:
+    """A Python PC: two levels around the rigid-vertebra system (the predictor's reduction).
+
+    Coarse: x += T (Tᵀ A T)⁻¹ Tᵀ r, with T the prolongation of
+    :class:`spine_fenicsx.rigid.RigidBodyReduction` at the current state (every soft-tissue dof
+    free, each lumbar vertebra's bone one rigid body, the sacrum's bone held), factorised by
+    MUMPS. Smoother: the block of the bone rows (the rows T does not keep), grown by ``overlap``
+    layers of the matrix graph, solved by MUMPS (``bone = "lu"``) or by CG with GAMG to a
+    relative 1e-2 (``"gamg-cg"``; near-nullspace: the six rigid modes of the bone nodes).
+    Applied multiplicatively: coarse, smoother, coarse. ``inner``: the smoother's Krylov
+    iterations per application.
+    """
+
+    def __init__(self, A, sp, bone: str, overlap: int, comm) -> None:
+        from petsc4py import PETSc
+
+        prob = sp.model.problem
+        pr = prob.predictor
+        if pr is None:
+            raise SystemExit("two-level: the run has no rigid-vertebra predictor "
+                             "([solver] predictor = \"rigid\")")
+        b = prob.residual_vector()
+        pr.reduce_matrix(prob.x, A, b)  # T at this state
+        self.A, self.T, self.comm = A, pr.T, comm
+        self.Ac = A.ptap(self.T)  # Galerkin (without the rotations' geometric term)
+        self.kc = self._lu(self.Ac, "tl_c_")
+        lo, hi = A.getOwnershipRange()
+        slaved = np.ones(hi - lo, dtype=bool)
+        slaved[pr.keep] = False
+        rows = np.flatnonzero(slaved)
+        rows = np.concatenate([rows, self._layers(A, rows, overlap, comm)])
+        self.is_b = PETSc.IS().createGeneral((lo + rows).astype(PETSc.IntType), comm=comm)
+        self.Ab = A.createSubMatrix(self.is_b, self.is_b)
+        if bone == "lu":
+            self.kb = self._lu(self.Ab, "tl_b_")
+        else:
+            self.kb = PETSc.KSP().create(comm)
+            self.kb.setOptionsPrefix("tl_b_")
+            self.kb.setOperators(self.Ab)
+            self.kb.setType("cg")
+            self.kb.setTolerances(rtol=1e-2, atol=0.0, max_it=200)
+            self.kb.getPC().setType("gamg")
+            # every bone row is a displacement row: rigid modes from their coordinates
+            coords = np.zeros((hi - lo, 3))
+            comp = np.full(hi - lo, -1)
+            nodes = sp.nodes
+            own = (nodes.glob[:, 0] >= lo) & (nodes.glob[:, 0] < hi)
+            for k in range(3):
+                coords[nodes.glob[own, k] - lo] = nodes.coords[own]
+                comp[nodes.glob[own, k] - lo] = k
+            if (comp[rows] < 0).any():
+                raise SystemExit("two-level: a bone row is not a displacement row")
+            self.Ab.setNearNullSpace(rigid_modes(coords[rows], comp[rows], comm))
+            self.kb.setFromOptions()
+        self.kb.setUp()
+        self.inner: list[int] = []
+        self.rc, self.xc = self.T.createVecRight(), self.T.createVecRight()
+        self.r = A.createVecLeft()
+        self.rb, self.xb = self.Ab.createVecLeft(), self.Ab.createVecRight()
+        self.size = comm.allreduce(len(rows))
+
+    @staticmethod
+    def _lu(M, prefix: str):
+        from petsc4py import PETSc
+
+        from spine_fenicsx.solver import direct_solve_options
+
+        opts = PETSc.Options()
+        for k, v in direct_solve_options().items():
+            opts[prefix + k] = v
+        ksp = PETSc.KSP().create(M.getComm())
+        ksp.setOptionsPrefix(prefix)
+        ksp.setOperators(M)
+        ksp.setFromOptions()
+        ksp.setUp()
+        for k in direct_solve_options():  # not left for the next configuration's blocks
+            opts.delValue(prefix + k)
+        return ksp
+
+    @staticmethod
+    def _layers(A, rows: np.ndarray, n: int, comm) -> np.ndarray:
+        """Owned rows within ``n`` layers of the matrix graph of ``rows`` (not in them)."""
+        lo, hi = A.getOwnershipRange()
+        N = A.getSize()[0]
+        mask = np.zeros(N, dtype=bool)
+        for part in comm.allgather(lo + rows):
+            mask[part] = True
+        first = mask[lo:hi].copy()
+        ia, ja, _ = A.getValuesCSR()
+        for _ in range(n):
+            hit = np.add.reduceat(mask[ja].astype(np.int64), ia[:-1]) > 0
+            new = np.flatnonzero(hit & ~mask[lo:hi])
+            for part in comm.allgather(lo + new):
+                mask[part] = True
+        return np.flatnonzero(mask[lo:hi] & ~first)
+
+    def _coarse(self, r, x) -> None:
+        self.T.multTranspose(r, self.rc)
+        self.kc.solve(self.rc, self.xc)
+        self.T.multAdd(self.xc, x, x)
+
+    def _bone(self, r, x) -> None:
+        sub = r.getSubVector(self.is_b)
+        sub.copy(self.rb)
+        r.restoreSubVector(self.is_b, sub)
+        self.kb.solve(self.rb, self.xb)
+        self.inner.append(self.kb.getIterationNumber())
+        sub = x.getSubVector(self.is_b)
+        sub.axpy(1.0, self.xb)
+        x.restoreSubVector(self.is_b, sub)
+
+    def setUp(self, pc) -> None:  # noqa: N802, D102
+        pass
+
+    def apply(self, pc, b, x) -> None:  # noqa: D102
+        x.set(0.0)
+        for i, step in enumerate((self._coarse, self._bone, self._coarse)):
+            if i:
+                self.A.mult(x, self.r)
+                self.r.aypx(-1.0, b)
+            step(b if i == 0 else self.r, x)
+
+    def free(self) -> None:
+        """Free the PETSc objects (collective; not ``destroy``, which PCPYTHON calls)."""
+        for obj in (self.kc, self.kb, self.Ac, self.Ab, self.is_b, self.rc, self.xc, self.r,
+                    self.rb, self.xb):
+            obj.destroy()
+
+
 def tissue_blocks(sp, lo: int, hi: int, comm):
     """Index sets of the tissue blocks: per vertebra (L3, L4, L5, S1) the global dofs of the
     nodes of its bone cells, then all other dofs (soft tissue and pressure); and the rigid modes
@@ -406,7 +550,7 @@ def main() -> None:
             if k.startswith(prefix):
                 opts.delValue(k)
         for k, v in {**(KRYLOV if conf["ksp_type"] != "preonly" else {}), **conf}.items():
-            if k not in ("blocks", "overlap"):
+            if k not in ("blocks", "overlap", "twolevel"):
                 opts[prefix + k] = v
         ksp = PETSc.KSP().create(comm)
         ksp.setOptionsPrefix(prefix)
@@ -422,7 +566,11 @@ def main() -> None:
         x = A.createVecRight()
         comm.Barrier()
         t0 = time.perf_counter()
+        two = None
         try:
+            if "twolevel" in conf:
+                two = RigidTwoLevel(A, sp, str(conf["twolevel"]), int(conf["overlap"]), comm)
+                ksp.getPC().setPythonContext(two)
             ksp.setUp()
             if "deflation" in name:  # the u block: vertebra coarse space around GAMG
                 sub = ksp.getPC().getFieldSplitSubKSP()[0]
@@ -466,10 +614,16 @@ def main() -> None:
                 # INFOG(12): off-diagonal (2x2 or delayed) pivots
                 refac += (f" ({F.getMumpsRinfog(3):.2e} flops, {F.getMumpsInfog(9):.2e} "
                           f"entries, {F.getMumpsInfog(12)} off-diag. pivots)")
+        if two is not None:
+            inner = comm.allreduce(sum(two.inner)) / max(comm.size * len(two.inner), 1)
+            refac = (f"(smoother block {two.size} dofs, coarse {two.Ac.getSize()[0]}; "
+                     f"{inner:.1f} inner its per application)")
         if comm.rank == 0:
             print(f"| {name} | {its} | {reason} | {rel:.1e} | {t1 - t0:.2f} | {t2 - t1:.2f} | "
                   f"{total / base:.2f} | {refac} |", flush=True)
         ksp.destroy()
+        if two is not None:
+            two.free()
         x.destroy()
     sp.model.release()
 
