@@ -16,7 +16,11 @@
 - with ``--freefac``, also ``reuse-free``: ``reuse`` that frees its full and reduced factorisations
   before making the other (``solver.keep_factorisations = false``, the default before the fourth
   stop of 2026-12-24: the peak memory of one full factorisation, at the price of a symbolic
-  analysis of each system per step); the default keeps both from step to step;
+  analysis of each system per step); the default keeps both from step to step up to
+  ``solver.keep_factorisations_max_dofs`` (200,000 dofs: coarse and default), so on fine and
+  finer ``reuse`` frees them too;
+- with ``--keepfac``, also ``reuse-keep``: ``reuse`` that keeps both at any size (the bound
+  raised), for what keeping gives above it;
 - with ``--plain``, also ``reuse-plain``: ``reuse`` without the rotation correction and without
   the predictor;
 - with ``--bone rigid rigid-cortex``, also the reduced models of ``materials.bone``
@@ -65,7 +69,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-METHODS = ("newton", "reuse", "reuse-nopred", "reuse-predfull", "reuse-free", "reuse-plain",
+METHODS = ("newton", "reuse", "reuse-nopred", "reuse-predfull", "reuse-free", "reuse-keep", "reuse-plain",
            "rigid", "rigid-cortex")
 #: The reduced models (``--bone``): ``reuse`` with ``materials.bone`` set to the method's name.
 REDUCED = ("rigid", "rigid-cortex")
@@ -93,6 +97,8 @@ def worker(args: argparse.Namespace) -> None:
               if args.method == "reuse-predfull"
               else {"method": "reuse", "keep_factorisations": False}
               if args.method == "reuse-free"
+              else {"method": "reuse", "keep_factorisations_max_dofs": 10**9}
+              if args.method == "reuse-keep"
               else {"method": "reuse"} if args.method in REDUCED else {"method": args.method})
     ov: dict = {"output": {"xdmf": False, "plots": False, "render": False},
                 "solver": solver, "mesh": {"level": args.level}}
@@ -304,6 +310,10 @@ def main() -> None:
                     help="also run reuse freeing each factorisation before the other is made "
                     "(reuse-free: solver.keep_factorisations = false, the default before the "
                     "fourth stop of 2026-12-24)")
+    ap.add_argument("--keepfac", action="store_true",
+                    help="also run reuse keeping both factorisations on any mesh (reuse-keep: "
+                    "solver.keep_factorisations_max_dofs raised; the default before the sixth "
+                    "stop of 2026-12-24)")
     ap.add_argument("--bone", nargs="*", default=[], choices=REDUCED,
                     help="also run these reduced bone models (materials.bone, reuse) and print "
                     "their speed-up and their differences from the deformable bone")
@@ -319,10 +329,11 @@ def main() -> None:
     if any(k.startswith(("PMI_", "HYDI_", "OMPI_")) for k in os.environ):
         raise SystemExit("bench_solver: run it without mpirun; it launches its own MPI runs "
                          "(--ranks)")
-    if args.sim == "four" and (args.nopred or args.predfull or args.plain or args.bone):
+    if args.sim == "four" and (args.nopred or args.predfull or args.plain or args.keepfac
+                               or args.bone):
         raise SystemExit("bench_solver: --sim four compares the baseline with the default (and "
-                         "--freefac) only; --nopred, --predfull, --plain and --bone take one "
-                         "simulation")
+                         "--freefac) only; --nopred, --predfull, --keepfac, --plain and --bone "
+                         "take one simulation")
     root = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench-solver-"))
     nmax = max(args.ranks)
     print(f"bench_solver: {args.sim}{' (quick)' if args.quick else ''}"
@@ -339,6 +350,8 @@ def main() -> None:
             runs[("reuse-predfull", nmax)] = launch(args, level, "reuse-predfull", nmax, root)
         if args.freefac:
             runs[("reuse-free", nmax)] = launch(args, level, "reuse-free", nmax, root)
+        if args.keepfac:
+            runs[("reuse-keep", nmax)] = launch(args, level, "reuse-keep", nmax, root)
         if args.plain:
             runs[("reuse-plain", nmax)] = launch(args, level, "reuse-plain", nmax, root)
         for bone in args.bone:
@@ -373,6 +386,7 @@ def main() -> None:
         for variant, what in (("reuse-nopred", "rigid predictor"),
                               ("reuse-predfull", "predictor's bone-free Jacobian"),
                               ("reuse-free", "factorisations kept from step to step"),
+                              ("reuse-keep", "factorisations freed above the dof bound"),
                               ("reuse-plain", "rotation correction and predictor")):
             if (variant, nmax) in r["runs"] and not base["folders"]:  # four: above
                 _variant_line(level, what, r["runs"][(variant, nmax)], new, base)

@@ -283,6 +283,12 @@ PREDICTOR_JACOBIANS = ("soft-tissue", "full")
 #: (force and moment of each vertebra and the soft-tissue rows). It only sets where the full
 #: updates start from, not the converged state, which meets the solver's own tolerances.
 PREDICTOR_RTOL = 1e-3
+#: ``[solver] keep_factorisations_max_dofs``: keeping both factorisations saves 18 % of the
+#: solve time of the four simulations at 150,261 dofs (default mesh) but only 2 % at 452,188
+#: (finer), for 17-24 % more peak memory per rank (README, "Solver"; 2 ranks, AMD EPYC,
+#: 2026-12-24). The bound lies between the two measured meshes: coarse and default keep, fine
+#: (about 254,000 dofs, not measured) and the finer levels free.
+KEEP_FACTORISATIONS_MAX_DOFS = 200_000
 
 
 @dataclass(frozen=True)
@@ -331,10 +337,22 @@ class SolverConfig:
             "factorisations live at once: 17-24 % more peak memory per rank); false: free "
             "each before the other is made (the peak memory of one full factorisation; only "
             "2 % slower on the finer mesh: the choice for meshes finer than default or near "
-            "the machine's memory)",
+            "the machine's memory; see also keep_factorisations_max_dofs)",
+    )
+    keep_factorisations_max_dofs: int = param(
+        KEEP_FACTORISATIONS_MAX_DOFS, ge=0,
+        doc="keep_factorisations applies only to systems of at most this many dofs; larger "
+            "ones free each factorisation (measured on 2 ranks: keeping saves 18 % of the "
+            "solve time at 150,261 dofs for 17-24 % more memory, 2 % at 452,188 dofs for 24 %; "
+            "the default keeps on the coarse and default meshes and frees on fine and above); "
+            "0: never keep",
     )
     quadrature_degree: int = param(4, ge=1, le=12, doc="quadrature degree of every volume form")
     petsc: dict[str, Any] = param(default_factory=dict)
+
+    def keeps_factorisations(self, dofs: int) -> bool:
+        """Whether a system of ``dofs`` unknowns keeps its factorisations from step to step."""
+        return self.keep_factorisations and dofs <= self.keep_factorisations_max_dofs
 
 
 @dataclass(frozen=True)

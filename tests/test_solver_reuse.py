@@ -139,6 +139,10 @@ def test_wrong_method_is_refused_with_the_field_named():
     with pytest.raises(ConfigError) as e:
         load_config("standing", None, {"solver": {"keep_factorisations": "yes"}})
     assert "keep_factorisations" in str(e.value) and "'yes'" in str(e.value), str(e.value)
+    with pytest.raises(ConfigError) as e:
+        load_config("standing", None, {"solver": {"keep_factorisations_max_dofs": -1}})
+    text = str(e.value)
+    assert "keep_factorisations_max_dofs" in text and "-1" in text and ">= 0" in text, text
     with pytest.raises(ValueError, match="solver method"):
         _box("chord", "bad_")
     with pytest.raises(ConfigError) as e:
@@ -230,6 +234,28 @@ def test_kept_factorisations_analyse_once_and_give_the_same_states():
     assert counts == {False: 6, True: 2}, counts
     diff = _max_abs(states[True] - states[False])
     assert diff <= 1e-8 * _max_abs(states[False]), diff
+
+
+def test_factorisations_are_kept_only_up_to_the_dof_bound():
+    """``keep_factorisations_max_dofs``: the factorisations stay from step to step for systems
+    up to the bound (the coarse and default meshes, 97,912 and 150,261 dofs on 2 ranks) and are
+    freed above it (fine, finer), where keeping saved 2 % of the time for 24 % more memory;
+    ``keep_factorisations = false`` frees them at any size, and a bound of 0 never keeps."""
+    from spine_fenicsx.simulations.spine import load_config
+
+    default = load_config("standing", None, {}).solver
+    bound = default.keep_factorisations_max_dofs
+    assert default.keep_factorisations and 150_261 <= bound < 254_325
+    assert default.keeps_factorisations(150_261) and default.keeps_factorisations(bound)
+    assert not default.keeps_factorisations(bound + 1)
+    assert not default.keeps_factorisations(452_188)
+    off = load_config("standing", None, {"solver": {"keep_factorisations": False}}).solver
+    assert not off.keeps_factorisations(1000)
+    never = load_config("standing", None, {"solver": {"keep_factorisations_max_dofs": 0}}).solver
+    assert not never.keeps_factorisations(1)
+    huge = load_config("standing", None,
+                       {"solver": {"keep_factorisations_max_dofs": 10**7}}).solver
+    assert huge.keeps_factorisations(452_188)
 
 
 @pytest.mark.parametrize("method", ["newton", "reuse"])

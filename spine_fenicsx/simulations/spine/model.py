@@ -225,6 +225,7 @@ class SpineModel:
                  reuse_contraction=cfg.solver.reuse_contraction)
         assert md.problem is not None
         md.problem.preallocate()
+        self.dofs = md.W.dofmap.index_map.size_global * md.W.dofmap.index_map_bs
         if rigid:
             md.problem.reduction = self._rigid_reduction()
         elif cfg.solver.method == "reuse":
@@ -233,10 +234,10 @@ class SpineModel:
             if cfg.solver.predictor == "rigid":  # docs/model.md §6.3
                 md.problem.predictor = self._rigid_reduction(all_bone=True)
                 md.problem.predictor_rtol = cfg.solver.predictor_rtol
-                md.problem.keep_factorisations = cfg.solver.keep_factorisations
+                # kept only up to keep_factorisations_max_dofs (docs/model.md §6.3)
+                md.problem.keep_factorisations = cfg.solver.keeps_factorisations(self.dofs)
                 if cfg.solver.predictor_jacobian == "soft-tissue":  # without the rigid bone
                     md.problem.set_predictor_jacobian(md.residual_form(without=BONE_REGIONS))
-        self.dofs = md.W.dofmap.index_map.size_global * md.W.dofmap.index_map_bs
         self.cells = mesh.topology.index_map(3).size_global
         self._t = 0.0
         self._build_kinematics()

@@ -178,6 +178,12 @@ class SpineSimulation:
             f"{comm.size} rank(s), "
             f"meshed in {sp.mesh_time:.1f} s -> {folder.path}",
         )
+        slv = cfg.solver
+        prob = sp.model.problem
+        if (slv.keep_factorisations and prob is not None and prob.predictor is not None
+                and not slv.keeps_factorisations(sp.dofs)):
+            log0(comm, f"solver: factorisations freed step to step ({sp.dofs} dofs > "
+                       f"keep_factorisations_max_dofs = {slv.keep_factorisations_max_dofs})")
         if resumed is not None:
             log0(comm, f"{len(hist.rows)} history rows kept")
         wall0 = time.perf_counter()
