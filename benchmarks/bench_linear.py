@@ -316,11 +316,10 @@ class RigidTwoLevel:
             # every bone row is a displacement row: rigid modes from their coordinates
             coords = np.zeros((hi - lo, 3))
             comp = np.full(hi - lo, -1)
-            nodes = sp.nodes
-            own = (nodes.glob[:, 0] >= lo) & (nodes.glob[:, 0] < hi)
+            nodes = sp.nodes  # this rank's own displacement nodes
             for k in range(3):
-                coords[nodes.glob[own, k] - lo] = nodes.coords[own]
-                comp[nodes.glob[own, k] - lo] = k
+                coords[nodes.glob[:, k] - lo] = nodes.coords
+                comp[nodes.glob[:, k] - lo] = k
             if (comp[rows] < 0).any():
                 raise SystemExit("two-level: a bone row is not a displacement row")
             self.Ab.setNearNullSpace(rigid_modes(coords[rows], comp[rows], comm))

@@ -69,8 +69,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-METHODS = ("newton", "reuse", "reuse-nopred", "reuse-predfull", "reuse-free", "reuse-keep", "reuse-plain",
-           "rigid", "rigid-cortex")
+METHODS = ("newton", "reuse", "reuse-nopred", "reuse-predfull", "reuse-free", "reuse-keep",
+           "reuse-plain", "rigid", "rigid-cortex")
 #: The reduced models (``--bone``): ``reuse`` with ``materials.bone`` set to the method's name.
 REDUCED = ("rigid", "rigid-cortex")
 #: ``--sim four``: the four spine simulations of ``scripts/run.sh``, in its order (the rest

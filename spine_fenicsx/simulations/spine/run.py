@@ -178,12 +178,11 @@ class SpineSimulation:
             f"{comm.size} rank(s), "
             f"meshed in {sp.mesh_time:.1f} s -> {folder.path}",
         )
-        slv = cfg.solver
         prob = sp.model.problem
-        if (slv.keep_factorisations and prob is not None and prob.predictor is not None
-                and not slv.keeps_factorisations(sp.dofs)):
+        if (cfg.solver.keep_factorisations and prob is not None and prob.predictor is not None
+                and not prob.keep_factorisations):  # turned off by the bound (model.py)
             log0(comm, f"solver: factorisations freed step to step ({sp.dofs} dofs > "
-                       f"keep_factorisations_max_dofs = {slv.keep_factorisations_max_dofs})")
+                       f"keep_factorisations_max_dofs = {cfg.solver.keep_factorisations_max_dofs})")
         if resumed is not None:
             log0(comm, f"{len(hist.rows)} history rows kept")
         wall0 = time.perf_counter()
