@@ -10,4 +10,6 @@ echo "== mypy"; .venv/bin/mypy spine_fenicsx
 # short; serially: `.venv/bin/python -m pytest -m slow tests`.
 echo "== pytest (serial)"; .venv/bin/python -m pytest -p no:cacheprovider -q -m "not slow" tests
 echo "== pytest (mpirun -n 2)"
+# -x stops at the first failure; a test that fails on one rank only cannot hang the pass, since
+# tests/conftest.py aborts the job when the ranks do not leave pytest together.
 .venv/bin/mpirun -n 2 .venv/bin/python -m pytest -p no:cacheprovider -q -x --durations=15 tests

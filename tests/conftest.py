@@ -11,6 +11,58 @@ import pytest
 
 import spine_fenicsx  # noqa: F401
 
+# -- the ranks of an ``mpirun -n 2`` pass leave pytest together, or the job stops ----------------
+#: Seconds a rank that has left the test session waits for the others before it aborts the job.
+#: The ranks leave in step (every test ends in a barrier, below), so a normal pass waits well
+#: under a second; ``SPINE_TEST_FINISH_TIMEOUT`` changes it (tests/test_packaging.py uses 5 s).
+FINISH_TIMEOUT_S = 120.0
+_finish_comm = None
+
+
+def pytest_configure(config):
+    """Duplicate COMM_WORLD for the exit handshake of ``pytest_unconfigure`` (collective: every
+    rank configures pytest before it collects a test)."""
+    from mpi4py import MPI
+
+    global _finish_comm
+    if MPI.COMM_WORLD.size > 1:
+        _finish_comm = MPI.COMM_WORLD.Dup()
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    """Leave together or abort: under ``pytest -x`` a test that fails on one rank only stops that
+    rank's session, while the others go on into the next test and wait in its first collective
+    for ever (until the CI limit, with nothing said). Here a rank that has finished waits on a
+    non-blocking barrier of its own communicator; if the others do not arrive within
+    FINISH_TIMEOUT_S it says so and calls MPI_Abort, which ends the whole job with a failure.
+    Runs last, after pytest has printed its summary."""
+    import os
+    import sys
+    import time
+
+    from mpi4py import MPI
+
+    global _finish_comm
+    if _finish_comm is None:
+        return
+    timeout = float(os.environ.get("SPINE_TEST_FINISH_TIMEOUT", FINISH_TIMEOUT_S))
+    request = _finish_comm.Ibarrier()
+    start = time.monotonic()
+    while not request.Test():
+        if time.monotonic() - start > timeout:
+            sys.stdout.flush()
+            sys.stderr.write(
+                f"\nrank {MPI.COMM_WORLD.rank}: pytest finished, but the other ranks have not "
+                f"finished within {timeout:g} s: they are probably waiting in a collective of a "
+                "test that failed on this rank only (see its report above); aborting the MPI job"
+                "\n")
+            sys.stderr.flush()
+            MPI.COMM_WORLD.Abort(3)
+        time.sleep(0.05)
+    _finish_comm.Free()
+    _finish_comm = None
+
 
 @pytest.fixture(autouse=True)
 def collective_cleanup():

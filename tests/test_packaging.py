@@ -220,22 +220,67 @@ def test_petsc4py_imports_first_in_a_fresh_interpreter():
     assert r["stdout"].split() == ["1"]
 
 
-def test_dolfinx_first_under_mpirun_sees_both_ranks():
+def _mpirun_two(args: list[str], timeout: float, cwd: str, **env: str):
+    """``mpirun -n 2 <python> args`` in a fresh environment (serial pass only, skipped otherwise)."""
     if COMM.size > 1:
         pytest.skip("starts its own mpirun -n 2; runs in the serial pass")
     mpirun = Path(sys.executable).parent / "mpirun"
     if not mpirun.exists():
         pytest.skip(f"no {mpirun} (an MPI of the environment's own, e.g. conda's, is not checked)")
+    return subprocess.run(
+        [str(mpirun), "-n", "2", sys.executable, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**launcher_free_env(fresh_python=True), **env},
+        cwd=cwd,
+    )
+
+
+def test_dolfinx_first_under_mpirun_sees_both_ranks():
     code = (
         "import dolfinx\nfrom mpi4py import MPI\nprint(MPI.COMM_WORLD.rank, MPI.COMM_WORLD.size)\n"
     )
-    r = subprocess.run(
-        [str(mpirun), "-n", "2", sys.executable, "-c", code],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env=launcher_free_env(fresh_python=True),
-        cwd=tempfile.gettempdir(),
-    )
+    r = _mpirun_two(["-c", code], 120, tempfile.gettempdir())
     assert r.returncode == 0, f"mpirun -n 2 python -c 'import dolfinx' failed:\n{r.stderr[-3000:]}"
     assert sorted(r.stdout.splitlines()) == ["0 2", "1 2"], r.stdout
+
+
+#: A test that fails on rank 1 only, then one that needs both ranks (tests/conftest.py's guard).
+ONE_RANK_FAILS = """
+from mpi4py import MPI
+
+
+def test_fails_on_rank_1_only():
+    assert MPI.COMM_WORLD.rank == 0
+
+
+def test_needs_both_ranks():
+    assert MPI.COMM_WORLD.allreduce(1) == 2
+"""
+
+
+def test_a_failure_on_one_rank_ends_the_two_rank_pass(tmp_path):
+    """scripts/test.sh runs the 2-rank pass with ``pytest -x``: a test failing on rank 1 only
+    stops rank 1's session while rank 0 waits in the next test's collective. tests/conftest.py's
+    exit handshake must end the job with a failure and say why, instead of leaving it hanging
+    until the CI limit (without it this subprocess runs into its 120 s timeout)."""
+    shutil.copy(Path(__file__).with_name("conftest.py"), tmp_path / "conftest.py")
+    (tmp_path / "test_one_rank.py").write_text(ONE_RANK_FAILS)
+    r = _mpirun_two(["-m", "pytest", "-p", "no:cacheprovider", "-q", "-x", "test_one_rank.py"],
+                    120, str(tmp_path), SPINE_TEST_FINISH_TIMEOUT="5")
+    assert r.returncode != 0, r.stdout[-3000:]
+    assert "1 failed" in r.stdout, r.stdout[-3000:]
+    assert "rank 1: pytest finished, but the other ranks have not finished within 5 s" in r.stderr, (
+        r.stderr[-3000:])
+
+
+def test_a_passing_two_rank_pass_exits_cleanly(tmp_path):
+    """The same handshake when every rank passes: exit code 0, no abort."""
+    shutil.copy(Path(__file__).with_name("conftest.py"), tmp_path / "conftest.py")
+    (tmp_path / "test_both_pass.py").write_text(
+        ONE_RANK_FAILS.replace("assert MPI.COMM_WORLD.rank == 0", "assert MPI.COMM_WORLD.rank < 2"))
+    r = _mpirun_two(["-m", "pytest", "-p", "no:cacheprovider", "-q", "-x", "test_both_pass.py"],
+                    120, str(tmp_path), SPINE_TEST_FINISH_TIMEOUT="5")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "2 passed" in r.stdout and "aborting" not in r.stderr
