@@ -4,9 +4,9 @@ A confined swelling/compression step of a small two-material box (nucleus-like w
 pressure for x < 0.5, annulus-like with two fibre families for x > 0.5): bottom fixed, sides
 confined, top drained and loaded. Quantities of interest: mean top displacement and the mean
 pressure on the base and the fluid volume change, after two backward-Euler steps.
-Two variants: the right half nucleus too (smooth integrand: passes at the default degree, measured
-relative change 8.6e-10 vs degree 6), and the right half annulus with fibres (expected failure,
-see the xfail reason).
+Two variants: the right half nucleus too (smooth integrand, and a nearly uniform deformation:
+passes at the default degree, measured relative change 8.6e-10 vs degree 6), and the right half
+annulus with fibres (expected failure, see the xfail reason).
 """
 
 from __future__ import annotations
@@ -80,8 +80,12 @@ def quantities(degree: int, fibres: bool = True) -> np.ndarray:
         False,
         pytest.param(True, marks=pytest.mark.xfail(strict=True, reason=(
             "tension-only fibre switch: I4 = 1 crosses the annulus cells, the integrand has a kink"
-            " and the QoIs move by ~1e-3 relative between degrees 4, 6 and 8 (measured), so no"
-            " degree meets 1e-8; reported to the engine owner"))),
+            " and the QoIs move by 4.6e-3 (degree 4 vs 6) and 1.4e-3 (6 vs 8) relative, so no"
+            " degree meets 1e-8. Measured 2026-12-24: the annulus matrix without fibres moves by"
+            " 4.6e-6 / 1.4e-7 / 1.9e-10 (4-6 / 6-8 / 8-10), and with the switch smoothed (an"
+            " experiment, not kept: psi_f times a C2 quintic step of E / w, README 'Solver') by"
+            " 1.2e-4 / 3.9e-5 / 4.3e-6 even at w = 0.2, so smoothing does not reach 1e-8 at any"
+            " width that keeps the law"))),
     ],
     ids=["nucleus_only", "with_annulus_fibres"],
 )
