@@ -286,8 +286,9 @@ PREDICTOR_RTOL = 1e-3
 #: ``[solver] keep_factorisations_max_dofs``: keeping both factorisations saves 18 % of the
 #: solve time of the four simulations at 150,261 dofs (default mesh) but only 2 % at 452,188
 #: (finer), for 17-24 % more peak memory per rank (README, "Solver"; 2 ranks, AMD EPYC,
-#: 2026-12-24). The bound lies between the two measured meshes: coarse and default keep, fine
-#: (about 254,000 dofs, not measured) and the finer levels free.
+#: 2026-12-24). The bound lies between those two meshes: coarse and default keep, fine and the
+#: finer levels free (on fine, 254,221 dofs, keeping saved 3 % for 19 % more memory, measured
+#: after the bound was set: README, "Solver").
 KEEP_FACTORISATIONS_MAX_DOFS = 200_000
 
 

@@ -260,15 +260,21 @@ def test_needs_both_ranks():
 """
 
 
+def _two_rank_pytest(tmp_path: Path, name: str, text: str):
+    """``pytest -x`` on the test file ``text`` under ``mpirun -n 2``, with tests/conftest.py and
+    a 5 s exit-handshake timeout."""
+    shutil.copy(Path(__file__).with_name("conftest.py"), tmp_path / "conftest.py")
+    (tmp_path / name).write_text(text)
+    return _mpirun_two(["-m", "pytest", "-p", "no:cacheprovider", "-q", "-x", name],
+                       120, str(tmp_path), SPINE_TEST_FINISH_TIMEOUT="5")
+
+
 def test_a_failure_on_one_rank_ends_the_two_rank_pass(tmp_path):
     """scripts/test.sh runs the 2-rank pass with ``pytest -x``: a test failing on rank 1 only
     stops rank 1's session while rank 0 waits in the next test's collective. tests/conftest.py's
     exit handshake must end the job with a failure and say why, instead of leaving it hanging
     until the CI limit (without it this subprocess runs into its 120 s timeout)."""
-    shutil.copy(Path(__file__).with_name("conftest.py"), tmp_path / "conftest.py")
-    (tmp_path / "test_one_rank.py").write_text(ONE_RANK_FAILS)
-    r = _mpirun_two(["-m", "pytest", "-p", "no:cacheprovider", "-q", "-x", "test_one_rank.py"],
-                    120, str(tmp_path), SPINE_TEST_FINISH_TIMEOUT="5")
+    r = _two_rank_pytest(tmp_path, "test_one_rank.py", ONE_RANK_FAILS)
     assert r.returncode != 0, r.stdout[-3000:]
     assert "1 failed" in r.stdout, r.stdout[-3000:]
     assert "rank 1: pytest finished, but the other ranks have not finished within 5 s" in r.stderr, (
@@ -277,10 +283,7 @@ def test_a_failure_on_one_rank_ends_the_two_rank_pass(tmp_path):
 
 def test_a_passing_two_rank_pass_exits_cleanly(tmp_path):
     """The same handshake when every rank passes: exit code 0, no abort."""
-    shutil.copy(Path(__file__).with_name("conftest.py"), tmp_path / "conftest.py")
-    (tmp_path / "test_both_pass.py").write_text(
-        ONE_RANK_FAILS.replace("assert MPI.COMM_WORLD.rank == 0", "assert MPI.COMM_WORLD.rank < 2"))
-    r = _mpirun_two(["-m", "pytest", "-p", "no:cacheprovider", "-q", "-x", "test_both_pass.py"],
-                    120, str(tmp_path), SPINE_TEST_FINISH_TIMEOUT="5")
+    r = _two_rank_pytest(tmp_path, "test_both_pass.py", ONE_RANK_FAILS.replace(
+        "assert MPI.COMM_WORLD.rank == 0", "assert MPI.COMM_WORLD.rank < 2"))
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "2 passed" in r.stdout and "aborting" not in r.stderr
