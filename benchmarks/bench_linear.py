@@ -18,7 +18,9 @@ No assertion: this is a measurement, not a test.
 
 The "two-level" configurations (:class:`RigidTwoLevel`) need the rigid-vertebra predictor of the
 default solver configuration; their last column gives the smoother block's and the coarse system's
-sizes and the smoother's inner iterations per application.
+sizes and the smoother's inner iterations per application. The "p-multigrid" configurations
+(:func:`p1_prolongation`, :func:`setup_pmg`) take P1 displacements and the whole P1 pressure as
+the coarse space of a two-level PCMG with a Galerkin coarse operator.
 """
 
 from __future__ import annotations
@@ -116,6 +118,26 @@ CONFIGS: dict[str, dict[str, object]] = {
         "ksp_type": "fgmres", "pc_type": "python", "twolevel": "lu", "overlap": 1},
     "fgmres + two-level(rigid-vertebra system LU; bone block CG + GAMG to 1e-2)": {
         "ksp_type": "fgmres", "pc_type": "python", "twolevel": "gamg-cg", "overlap": 0},
+    # p-multigrid (2026-12-25): two levels, the coarse space P1 displacements with the P1
+    # pressure kept whole (the prolongation interpolates P1 into P2, zero on the Dirichlet
+    # rows), its Galerkin operator Pᵀ A P (line elements, couplings and contact included)
+    # factorised by MUMPS; on the fine level a smoother before and after (PCMG, V-cycle).
+    "fgmres + p-multigrid(P1 Galerkin LU; 3 SOR sweeps)": {
+        "ksp_type": "fgmres", "pc_type": "mg", "pmg": True,
+        "mg_levels_ksp_type": "richardson", "mg_levels_ksp_max_it": 3,
+        "mg_levels_pc_type": "sor"},
+    "fgmres + p-multigrid(P1 Galerkin LU; 5 GMRES its + point-block Jacobi)": {
+        "ksp_type": "fgmres", "pc_type": "mg", "pmg": True,
+        "mg_levels_ksp_type": "gmres", "mg_levels_ksp_max_it": 5,
+        "mg_levels_pc_type": "pbjacobi"},
+    "fgmres + p-multigrid(P1 Galerkin LU; 5 GMRES its + ILU(0) per rank)": {
+        "ksp_type": "fgmres", "pc_type": "mg", "pmg": True,
+        "mg_levels_ksp_type": "gmres", "mg_levels_ksp_max_it": 5,
+        "mg_levels_pc_type": "bjacobi", "mg_levels_sub_pc_type": "ilu"},
+    "fgmres + p-multigrid(P1 Galerkin LU; each rank's block by LU)": {
+        "ksp_type": "fgmres", "pc_type": "mg", "pmg": True,
+        "mg_levels_ksp_type": "richardson", "mg_levels_ksp_max_it": 1,
+        "mg_levels_pc_type": "bjacobi", "mg_levels_sub_pc_type": "lu"},
 }
 KRYLOV = {"ksp_rtol": 1e-8, "ksp_atol": 0.0, "ksp_max_it": 400, "ksp_gmres_restart": 200}
 
@@ -489,6 +511,101 @@ def setup_tissue_blocks(pc, A, sp, kind: str, coarse: bool, comm, overlap: int =
         print(f"# tissue blocks: {sizes}; coarse space {Z.shape[1] if coarse else 0}", flush=True)
 
 
+def p1_prolongation(W, bc_rows: np.ndarray, comm):
+    """The prolongation of the p-multigrid: coarse space P1 displacements and the P1 pressure
+    of W = P2³ × P1 (a Mat, rows W's owned dofs, columns the coarse dofs, each rank owning its
+    P1 displacement dofs then its pressure dofs). Displacement rows interpolate P1 into P2;
+    pressure rows are the identity; the rows of the Dirichlet dofs (global ``bc_rows``) are zero,
+    so that the coarse space satisfies the homogeneous conditions of a Newton update."""
+    import dolfinx.fem
+    import dolfinx.fem.petsc
+    from petsc4py import PETSc
+
+    Vu, to_w_u = W.sub(0).collapse()
+    Vp, to_w_p = W.sub(1).collapse()
+    to_w_u = np.asarray(to_w_u).reshape(-1)
+    to_w_p = np.asarray(to_w_p).reshape(-1)
+    V1 = dolfinx.fem.functionspace(W.mesh, ("Lagrange", 1, (3,)))
+    interp = dolfinx.fem.petsc.interpolation_matrix(V1, Vu)
+    interp.assemble()
+    n1 = V1.dofmap.index_map.size_local * 3
+    npr = Vp.dofmap.index_map.size_local
+    sizes = np.array(comm.allgather((n1, npr)))  # per rank
+    start = np.concatenate([[0], np.cumsum(sizes.sum(axis=1))])
+    r1 = np.concatenate([[0], np.cumsum(sizes[:, 0])])  # V1's global (unrolled) ranges
+    rp = np.concatenate([[0], np.cumsum(sizes[:, 1])])
+
+    def coarse(g: np.ndarray, ranges: np.ndarray, shift: np.ndarray) -> np.ndarray:
+        s = np.searchsorted(ranges, g, side="right") - 1
+        return start[s] + shift[s] + (g - ranges[s])
+
+    n_w = W.dofmap.index_map.size_local  # a mixed space: block size 1
+    bc = np.zeros(n_w, dtype=bool)
+    bc[np.asarray(bc_rows, dtype=np.int64) - W.dofmap.index_map.local_range[0]] = True
+    ia, ja, a = interp.getValuesCSR()
+    ja = coarse(ja, r1, np.zeros(len(r1) - 1, dtype=np.int64))
+    n_u = Vu.dofmap.index_map.size_local * 3
+    counts = np.zeros(n_w, dtype=np.int64)
+    cols: list = [np.zeros(0, dtype=np.int64)] * n_w
+    vals: list = [np.zeros(0)] * n_w
+    for i in range(n_u):  # owned collapsed dofs are owned W dofs
+        w = to_w_u[i]
+        if not bc[w]:
+            c, v = ja[ia[i]:ia[i + 1]], a[ia[i]:ia[i + 1]]
+            keep = np.abs(v) > 1e-14
+            cols[w], vals[w], counts[w] = c[keep], v[keep], keep.sum()
+    pc = coarse(Vp.dofmap.index_map.local_range[0] + np.arange(npr), rp, sizes[:, 0])
+    for j in range(npr):
+        w = to_w_p[j]
+        if not bc[w]:
+            cols[w], vals[w], counts[w] = pc[j:j + 1], np.ones(1), 1
+    indptr = np.concatenate([[0], np.cumsum(counts)]).astype(PETSc.IntType)
+    P = PETSc.Mat().createAIJ(
+        ((n_w, PETSc.DECIDE), (n1 + npr, PETSc.DECIDE)),
+        csr=(indptr, np.concatenate(cols).astype(PETSc.IntType), np.concatenate(vals)),
+        comm=comm)
+    P.assemble()
+    interp.destroy()
+    return P
+
+
+def setup_pmg(ksp, A, P, comm):
+    """Two-level PCMG on ``ksp``: interpolation P, coarse operator Pᵀ A P (its empty rows, the
+    coarse dofs every fine row of which is a Dirichlet row, get a unit diagonal) solved by MUMPS,
+    the smoother of the options on A. Returns the coarse matrix (to destroy)."""
+    from petsc4py import PETSc
+
+    from spine_fenicsx.solver import direct_solve_options
+
+    pc = ksp.getPC()
+    pc.setType("mg")
+    pc.setMGLevels(2)
+    pc.setMGInterpolation(1, P)
+    Ac = A.ptap(P)
+    lo = Ac.getOwnershipRange()[0]
+    empty = np.flatnonzero(Ac.getDiagonal().getArray() == 0.0)
+    Ac.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+    for i in empty:
+        Ac.setValue(lo + int(i), lo + int(i), 1.0)
+    Ac.assemble()
+    coarse = pc.getMGCoarseSolve()
+    coarse.setOperators(Ac)
+    coarse.setType("preonly")
+    opts = PETSc.Options()
+    prefix = coarse.getOptionsPrefix() or ""
+    for k, v in direct_solve_options().items():
+        if k.startswith(("pc_", "mat_mumps")):
+            opts[prefix + k] = v
+    coarse.getPC().setType("lu")
+    coarse.setFromOptions()
+    pc.getMGSmoother(1).setOperators(A)
+    n_empty = comm.allreduce(len(empty))  # collective: outside the rank-0 branch
+    if comm.rank == 0:
+        print(f"# p-multigrid: coarse {Ac.getSize()[0]} dofs "
+              f"({n_empty} empty rows given a unit diagonal)", flush=True)
+    return Ac
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sim", default="standing", help="spine simulation (its first step)")
@@ -541,6 +658,7 @@ def main() -> None:
               "total / LU | numeric refactorisation (s) |", flush=True)
         print("|---|---|---|---|---|---|---|---|", flush=True)
     base = None
+    prolongation = None  # of the p-multigrid, made once
     opts = PETSc.Options()
     for name in names:
         conf = CONFIGS[name]
@@ -549,7 +667,7 @@ def main() -> None:
             if k.startswith(prefix):
                 opts.delValue(k)
         for k, v in {**(KRYLOV if conf["ksp_type"] != "preonly" else {}), **conf}.items():
-            if k not in ("blocks", "overlap", "twolevel"):
+            if k not in ("blocks", "overlap", "twolevel", "pmg"):
                 opts[prefix + k] = v
         ksp = PETSc.KSP().create(comm)
         ksp.setOptionsPrefix(prefix)
@@ -558,6 +676,9 @@ def main() -> None:
             ksp.getPC().setType("fieldsplit")
             ksp.getPC().setFieldSplitIS(("u", is_u), ("p", is_p))
         ksp.setFromOptions()
+        Ac = None
+        if conf.get("pmg") and prolongation is None:  # once per mesh, outside the timing
+            prolongation = p1_prolongation(W, prob._bc_dofs, comm)
         if "blocks" in conf:
             setup_tissue_blocks(ksp.getPC(), A, sp, str(conf["blocks"]),
                                 conf["pc_type"] == "composite", comm,
@@ -567,6 +688,8 @@ def main() -> None:
         t0 = time.perf_counter()
         two = None
         try:
+            if conf.get("pmg"):  # the Galerkin product is part of the setup
+                Ac = setup_pmg(ksp, A, prolongation, comm)
             if "twolevel" in conf:
                 two = RigidTwoLevel(A, sp, str(conf["twolevel"]), int(conf["overlap"]), comm)
                 ksp.getPC().setPythonContext(two)
@@ -623,6 +746,8 @@ def main() -> None:
         ksp.destroy()
         if two is not None:
             two.free()
+        if Ac is not None:
+            Ac.destroy()
         x.destroy()
     sp.model.release()
 
