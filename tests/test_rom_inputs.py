@@ -458,3 +458,27 @@ def test_rotations_are_measured_from_the_start_of_the_moment_ramp():
     assert fl["levels"]["L4L5"]["start_deg"]["flexion"] == pytest.approx(0.9)
     ext = rom.case_curves("extension", [row(0, 0.0, 0.6), row(1, 2.5, -0.9), row(2, 5.0, -2.4)])
     assert ext["levels"]["L3L4"]["rotation_deg"] == pytest.approx([1.5, 3.0])  # from +0.6, not 0
+
+
+def test_report_names_the_geometry_file_and_flags_cases_on_different_ones(tmp_path):
+    """``[mesh] geometry`` of each case reaches rom.md: the packaged file by default, the file's
+    path otherwise, and cases built on different geometries are flagged as not one model."""
+    if MPI.COMM_WORLD.rank > 0:
+        return  # the report is written by one rank
+
+    def case(root: Path, name: str, mesh: dict) -> None:
+        _rom_case(root / name, True, True)
+        summary = root / name / "summary.json"
+        data = json.loads(summary.read_text())
+        data["inputs"]["mesh"] = mesh
+        summary.write_text(json.dumps(data))
+
+    case(tmp_path / "a", "axial_rotation_left", {"level": "coarse"})
+    text = rom.write_rom_report(tmp_path / "a")[0].read_text()
+    assert "Geometry: the packaged spine_fenicsx/data/l3s1.toml" in text
+    case(tmp_path / "b", "axial_rotation_left", {"geometry": "/x/gap.toml"})
+    text = rom.write_rom_report(tmp_path / "b")[0].read_text()
+    assert "Geometry: /x/gap.toml." in text
+    case(tmp_path / "b", "flexion", {})
+    text = rom.write_rom_report(tmp_path / "b")[0].read_text()
+    assert "Geometry: /x/gap.toml / the packaged" in text and "differ: not one model)." in text

@@ -173,6 +173,49 @@ def test_mesh_size_factor_has_one_range():
         spine.mesh_override("huge")
 
 
+def test_a_geometry_file_is_checked_by_name_and_reaches_the_mesh_builder(tmp_path, monkeypatch):
+    """``[mesh] geometry``: a missing or incomplete file is refused naming the field; a valid one
+    is what the spine model hands to build_spine_mesh, and the report names it."""
+    from spine_fenicsx.geometry.params import DEFAULT_TOML
+    from spine_fenicsx.simulations import spine
+    from spine_fenicsx.simulations.spine import model as spine_model
+    from spine_fenicsx.simulations.spine.report import Run, model_variants
+
+    with pytest.raises(ConfigError, match=r"mesh\.geometry = .*no such file"):
+        spine.load_config("standing", None, {"mesh": {"geometry": str(tmp_path / "none.toml")}})
+    partial = tmp_path / "partial.toml"
+    text = DEFAULT_TOML.read_text()
+    partial.write_text(text.split("[facets.L3L4]")[0])  # the facet tables and all after cut off
+    with pytest.raises(ConfigError, match=r"mesh\.geometry = .*partial\.toml.*\[facets\] lacks"):
+        spine.load_config("standing", None, {"mesh": {"geometry": str(partial)}})
+    edited = tmp_path / "edited.toml"
+    edited.write_text(text.replace("facet_gap = 0.5 ", "facet_gap = 0.25"))
+    assert "facet_gap = 0.25" in edited.read_text()
+    cfg = spine.load_config("standing", None, {"mesh": {"geometry": str(edited)}})
+    assert cfg.mesh.params() == str(edited)
+    assert spine.load_config("standing").mesh.params() is None  # the packaged file
+
+    seen = {}
+
+    class Built(Exception):
+        pass
+
+    def fake_build(level, params=None, comm=None, **kw):
+        seen.update(level=level, params=params)
+        raise Built
+
+    monkeypatch.setattr(spine_model, "build_spine_mesh", fake_build)
+    with pytest.raises(Built):
+        spine_model.SpineModel(cfg)
+    assert seen == {"level": "default", "params": str(edited)}
+
+    def run(inputs):
+        return Run("standing", Path("standing"), {"inputs": inputs}, [])
+
+    named = model_variants({"a": run({"mesh": {"geometry": str(edited)}}), "b": run({})})
+    assert named["a"].endswith(f", geometry {edited}") and "geometry" not in named["b"]
+
+
 # -- checkpoints --------------------------------------------------------------------------------
 
 

@@ -41,6 +41,7 @@ MODEL_OPTIONS_BEFORE: dict[tuple[str, str], str] = {
     ("muscles", "ligament_set"): "bilinear",
     ("protocol", "moment_load"): "dead",
     ("protocol", "preload"): "0.0",
+    ("mesh", "geometry"): "",
 }
 
 

@@ -332,6 +332,10 @@ MOMENT_LOAD_TEXT = {
 }
 
 
+GEOMETRY_TEXT = {"packaged": "the packaged spine_fenicsx/data/l3s1.toml (docs/model.md §2)",
+                 "unknown": "unknown (no mesh section in the case's inputs)"}
+
+
 def _input(inputs: dict[str, Any] | None, section: str, key: str) -> str:
     """A model option of a case (registry.model_option); 'unknown' without its section."""
     if inputs is None or not isinstance(inputs.get(section), dict):
@@ -392,6 +396,7 @@ def write_rom_report(
     laws = sorted({_input(i, "materials", "disc_law") for i in inputs.values()})
     bones = sorted({_input(i, "materials", "bone") for i in inputs.values()})
     loads = sorted({_input(i, "protocol", "moment_load") for i in inputs.values()})
+    geometries = sorted({_input(i, "mesh", "geometry") or "packaged" for i in inputs.values()})
     start = initial_state(results, list(curves))
     out.mkdir(parents=True, exist_ok=True)
     import csv
@@ -421,7 +426,9 @@ def write_rom_report(
         + " (docs/model.md §6.4). Moment: "
         + " / ".join(MOMENT_LOAD_TEXT.get(m, m) for m in loads)
         + (" (the cases differ: not one protocol)" if len(loads) > 1 else "")
-        + f". Preload: {preloads[0]} (docs/model.md §6.2).",
+        + f". Preload: {preloads[0]} (docs/model.md §6.2). Geometry: "
+        + " / ".join(GEOMETRY_TEXT.get(g, g) for g in geometries)
+        + (" (the cases differ: not one model)" if len(geometries) > 1 else "") + ".",
         "",
         f"Initial state: {start['text']}",
         "",
@@ -793,7 +800,7 @@ def run_rom(
                 if again:  # an interrupted case continues; anything else is refused
                     rs.check_resumable(folder, cfg, comm)
                 if sm is None:
-                    sm = build_spine_mesh(cfg.mesh.spec(), comm=comm)
+                    sm = build_spine_mesh(cfg.mesh.spec(), cfg.mesh.params(), comm=comm)
                 if case == SWELLING:
                     log0(comm, f"rom: free swelling of {cfg.protocol.rest_time:g} s without load "
                                f"(the initial state of every load case) into {folder}")

@@ -170,16 +170,38 @@ class MeshConfig:
     level: str = param("default", choices=tuple(MESH_LEVELS))
     size_factor: float = param(0.0, ge=0, le=SIZE_FACTOR_RANGE[1],
                                doc="overrides the level when > 0 (then within SIZE_FACTOR_RANGE)")
+    geometry: str = param(
+        "", doc="geometry TOML with every parameter of the packaged spine_fenicsx/data/l3s1.toml "
+        "(a copy of it, edited: another specimen's dimensions, a sensitivity study); a relative "
+        "path is read from the working folder; empty: the packaged file")
 
     def validate(self, prefix: str) -> None:  # noqa: D102
         lo, hi = SIZE_FACTOR_RANGE
         if self.size_factor and not lo <= self.size_factor <= hi:
             raise ConfigError(f"{prefix}.size_factor = {self.size_factor:g}: allowed 0 (use the "
                               f"level) or [{lo:g}, {hi:g}]")
+        if self.geometry:
+            import tomllib
+
+            from spine_fenicsx.geometry.params import load_params
+
+            if not Path(self.geometry).is_file():
+                raise ConfigError(
+                    f"{prefix}.geometry = {self.geometry!r}: no such file; give a geometry TOML "
+                    "(a copy of spine_fenicsx/data/l3s1.toml with every parameter) or leave it "
+                    "empty for the packaged geometry")
+            try:
+                load_params(self.geometry)
+            except (OSError, tomllib.TOMLDecodeError, ValueError, TypeError, KeyError) as e:
+                raise ConfigError(f"{prefix}.geometry = {self.geometry!r}: {e}") from None
 
     def spec(self) -> str | float:
         """What :func:`build_spine_mesh` takes."""
         return self.size_factor if self.size_factor > 0 else self.level
+
+    def params(self) -> str | None:
+        """The geometry file :func:`build_spine_mesh` takes (None: the packaged one)."""
+        return self.geometry or None
 
 
 @dataclass(frozen=True)

@@ -137,7 +137,7 @@ class SpineModel:
         self.cfg = cfg
         self.comm = comm
         t0 = time.perf_counter()
-        self.sm = spine_mesh or build_spine_mesh(cfg.mesh.spec(), comm=comm)
+        self.sm = spine_mesh or build_spine_mesh(cfg.mesh.spec(), cfg.mesh.params(), comm=comm)
         self.mesh_time = time.perf_counter() - t0
         sm = self.sm
         mesh = sm.mesh

@@ -208,10 +208,11 @@ def dorsal_strain_state(run: Run) -> dict[str, dict[str, Any]]:
 
 
 def model_variants(runs: dict[str, Run]) -> dict[str, str]:
-    """Per run, the model choices that change its results: disc law, ligament set and bone.
+    """Per run, the model choices that change its results (disc law, ligament set, bone, geometry).
 
+    The geometry file (``[mesh] geometry``) is named only when it is not the packaged one.
     Runs made before an option existed had its first value (malandrino2009, bilinear,
-    deformable).
+    deformable, the packaged geometry).
     """
     out = {}
     for name, run in runs.items():
@@ -219,6 +220,9 @@ def model_variants(runs: dict[str, Run]) -> dict[str, str]:
         out[name] = (f"disc law {model_option(inp, 'materials', 'disc_law')}, "
                      f"ligament set {model_option(inp, 'muscles', 'ligament_set')}, "
                      f"bone {model_option(inp, 'materials', 'bone')}")
+        geometry = model_option(inp, "mesh", "geometry")
+        if geometry:
+            out[name] += f", geometry {geometry}"
     return out
 
 
