@@ -17,7 +17,7 @@ its posterior elements; the lever arm then tells a force deficit from a geometri
 ``--axes global`` (the default) takes rotations and moments about the global axes, as the ROM
 verdict does; ``--axes anatomical`` writes both in the lower vertebra's anatomical axes (cranial
 axis through the centres of its endplates; the ``anat_*`` columns of history.csv, docs/model.md
-§7.2). In the lordotic model the vertical is tilted from S1's cranial axis, so at L5/S1 the global
+§7.2), taken from the geometry file the run was built on (``[mesh] geometry`` in its summary.json). In the lordotic model the vertical is tilted from S1's cranial axis, so at L5/S1 the global
 "axial rotation" is partly lateral bending of the segment; the anatomical axes separate the two.
 The contact force and its lever arm are given in the global axes only.
 
@@ -42,16 +42,18 @@ from spine_fenicsx.geometry import load_params
 from spine_fenicsx.geometry.frames import alignment
 from spine_fenicsx.kinematics import ROTATIONS
 from spine_fenicsx.output import read_csv_rows
+from spine_fenicsx.simulations.registry import model_option, run_inputs
 from spine_fenicsx.simulations.rom import CASE_MOTION, LEVEL_NAMES, ROM_CASES, case_curves
 from spine_fenicsx.simulations.spine.load_sharing import LEVELS
 
 CONTACTS = ("facet_L", "facet_R", "tip_L", "tip_R")
 
 
-def lower_axes(level: str) -> np.ndarray:
+def lower_axes(level: str, geometry: str = "") -> np.ndarray:
     """The lower vertebra's anatomical axes (columns: left, anterior, cranial), as the spine model
-    gives them to the ``anat_*`` columns (simulations/spine/model.py)."""
-    return alignment(load_params()).body_axes(LEVELS[level][1])
+    gives them to the ``anat_*`` columns (simulations/spine/model.py), in the geometry file a run
+    was built on (``[mesh] geometry``; empty: the packaged one)."""
+    return alignment(load_params(geometry or None)).body_axes(LEVELS[level][1])
 
 
 def _vector(row: dict) -> np.ndarray:
@@ -76,7 +78,9 @@ def case_rows(folder: Path, case: str, axes: str = "global") -> list[dict]:
     sharing: dict[tuple[int, str], dict[str, dict]] = {}
     for s in read_csv_rows(folder / "load_sharing.csv")[1]:
         sharing.setdefault((int(s["step"]), s["level"]), {})[s["structure"]] = s
-    frames = {d: np.eye(3) if axes == "global" else lower_axes(d) for d in LEVEL_NAMES}
+    # the run's own geometry file (summary.json inputs), whose axes its anat_* columns used
+    geometry = model_option(run_inputs(folder) or {}, "mesh", "geometry")
+    frames = {d: np.eye(3) if axes == "global" else lower_axes(d, geometry) for d in LEVEL_NAMES}
     out = []
     for i, (step, moment) in enumerate(zip(steps, curves["moment_Nm"], strict=True)):
         if moment <= 0.0:

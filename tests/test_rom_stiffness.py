@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -102,6 +103,24 @@ def test_disc_and_contact_stiffness_and_lever_arm(tmp_path):
         assert r["rot"] == pytest.approx(anat[d]["axial_rotation"])
         assert r["disc"] == pytest.approx(5.0) and r["contact"] == pytest.approx(3.0)
         assert np.isnan(r["force"]) and np.isnan(r["arm"])
+
+    # a run built on another geometry file ([mesh] geometry in its summary.json inputs): its own
+    # axes, here S1 with a sacral slope of 20 instead of 36 deg
+    from spine_fenicsx.geometry.params import DEFAULT_TOML
+
+    text = DEFAULT_TOML.read_text()
+    assert "slope = 36.0 " in text
+    geo = tmp_path / "slope20.toml"
+    geo.write_text(text.replace("slope = 36.0 ", "slope = 20.0 "))
+    other = {d: bench.lower_axes(d, str(geo)) for d in LEVELS}
+    assert np.degrees(np.arccos(other["L5S1"][2, 2])) < 25.0  # the edited file's S1
+    folder = tmp_path / "geo" / "axial_rotation_left"
+    _case(folder, {d: 5.0 * other[d][:, 2] for d in LEVELS},
+          {d: 3.0 * other[d][:, 2] for d in LEVELS}, force, rot, anat)
+    (folder / "summary.json").write_text(json.dumps({"inputs": {"mesh": {"geometry": str(geo)}}}))
+    rows = bench.case_rows(folder, "axial_rotation_left", "anatomical")
+    for r in rows:
+        assert r["disc"] == pytest.approx(5.0) and r["contact"] == pytest.approx(3.0)
 
 
 def test_a_folder_without_rom_cases_is_refused(tmp_path):
