@@ -392,11 +392,16 @@ def write_rom_report(
     # runs older than the anat_* columns have only the rotations in the global axes
     anat_rows = (compare(anat_curves, refs, model_preload=preloads[0])
                  if len(anat_curves) == len(curves) else [])
-    sets = sorted({_input(i, "muscles", "ligament_set") for i in inputs.values()})
-    laws = sorted({_input(i, "materials", "disc_law") for i in inputs.values()})
-    bones = sorted({_input(i, "materials", "bone") for i in inputs.values()})
-    loads = sorted({_input(i, "protocol", "moment_load") for i in inputs.values()})
-    geometries = sorted({_input(i, "mesh", "geometry") or "packaged" for i in inputs.values()})
+    def option(section: str, key: str, texts: dict[str, str] | None = None,
+               what: str = "model") -> str:
+        """The cases' value(s) of a model option, flagged when they are not one.
+
+        An empty value (the geometry's default) reads 'packaged'.
+        """
+        values = sorted({_input(i, section, key) or "packaged" for i in inputs.values()})
+        return (" / ".join((texts or {}).get(v, v) for v in values)
+                + (f" (the cases differ: not one {what})" if len(values) > 1 else ""))
+
     start = initial_state(results, list(curves))
     out.mkdir(parents=True, exist_ok=True)
     import csv
@@ -418,17 +423,12 @@ def write_rom_report(
         "rigid fits of the vertebral bodies (spine_fenicsx.kinematics), measured from the state "
         "in which the moment ramp starts (the specimen's neutral position). Model cases that did not "
         f"run: {', '.join(c for c in ROM_CASES if c not in curves) or 'none'}. Ligament set: "
-        f"{' / '.join(sets)}" + (" (the cases differ: not one model)" if len(sets) > 1 else "")
-        + " (docs/model.md §5.2). Disc law: "
-        f"{' / '.join(laws)}" + (" (the cases differ: not one model)" if len(laws) > 1 else "")
-        + " (docs/model.md §4.2). Bone: "
-        f"{' / '.join(bones)}" + (" (the cases differ: not one model)" if len(bones) > 1 else "")
-        + " (docs/model.md §6.4). Moment: "
-        + " / ".join(MOMENT_LOAD_TEXT.get(m, m) for m in loads)
-        + (" (the cases differ: not one protocol)" if len(loads) > 1 else "")
-        + f". Preload: {preloads[0]} (docs/model.md §6.2). Geometry: "
-        + " / ".join(GEOMETRY_TEXT.get(g, g) for g in geometries)
-        + (" (the cases differ: not one model)" if len(geometries) > 1 else "") + ".",
+        f"{option('muscles', 'ligament_set')} (docs/model.md §5.2). Disc law: "
+        f"{option('materials', 'disc_law')} (docs/model.md §4.2). Bone: "
+        f"{option('materials', 'bone')} (docs/model.md §6.4). Moment: "
+        f"{option('protocol', 'moment_load', MOMENT_LOAD_TEXT, 'protocol')}. Preload: "
+        f"{preloads[0]} (docs/model.md §6.2). Geometry: "
+        f"{option('mesh', 'geometry', GEOMETRY_TEXT)}.",
         "",
         f"Initial state: {start['text']}",
         "",
